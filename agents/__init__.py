@@ -1,0 +1,1 @@
+"""Learned controllers: residual RL on top of the classical laws."""

@@ -1,0 +1,1 @@
+"""Classical controllers of the paper as policies."""

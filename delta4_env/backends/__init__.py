@@ -1,0 +1,1 @@
+"""Backends: the robot behind the environment."""
