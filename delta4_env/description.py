@@ -56,6 +56,7 @@ class RobotDescription:
     peak_torque: float
     rated_torque: float
     command_full_scale_volts: float
+    command_full_scale_torque: float
     encoder_bits: int
     coulomb_friction: tuple[float, float, float, float]
     viscous_friction: tuple[float, float, float, float]
@@ -174,6 +175,7 @@ def from_dict(data: dict[str, Any]) -> RobotDescription:
         peak_torque=_positive(data, "drive", "peak_torque"),
         rated_torque=_positive(data, "drive", "rated_torque"),
         command_full_scale_volts=_positive(data, "drive", "command_full_scale_volts"),
+        command_full_scale_torque=_positive(data, "drive", "command_full_scale_torque"),
         encoder_bits=bits,
         coulomb_friction=_four(data, "friction", "coulomb", minimum=0.0),
         viscous_friction=_four(data, "friction", "viscous", minimum=0.0),
@@ -188,6 +190,8 @@ def validate(desc: RobotDescription) -> None:
         raise DescriptionError("limits.joint_lower_deg must be below limits.joint_upper_deg")
     if desc.rated_torque > desc.peak_torque:
         raise DescriptionError("drive.rated_torque must not exceed drive.peak_torque")
+    if desc.command_full_scale_torque > desc.peak_torque:
+        raise DescriptionError("drive.command_full_scale_torque must not exceed drive.peak_torque")
     if desc.rod_spacing >= 2 * desc.platform_radius:
         raise DescriptionError("geometry.rod_spacing must be below twice geometry.platform_radius")
     reach = desc.upper_arm_length + desc.lower_arm_length

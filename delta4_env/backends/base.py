@@ -43,17 +43,27 @@ class PlantConfig:
     coulomb: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     viscous: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     stribeck_velocity: float = 0.002  # rad/s, smoothing of sign(dq) in the Coulomb term
+    ripple_amplitude: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # N*m
+    ripple_periods: int = 0  # torque-ripple (cogging) periods per motor revolution
+    ripple_phase: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # rad
     external_force: ExternalForce = ExternalForce()
 
     @property
     def has_friction(self) -> bool:
-        return any(self.coulomb) or any(self.viscous)
+        """True when the plant adds any joint torque of its own (friction or ripple)."""
+        return any(self.coulomb) or any(self.viscous) or any(self.ripple_amplitude)
 
-    def friction_torque(self, dq: np.ndarray) -> np.ndarray:
-        """Joint friction torque opposing motion (N*m), eq (5)'s tau_f."""
-        return np.asarray(self.coulomb) * np.tanh(dq / self.stribeck_velocity) + np.asarray(
+    def friction_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Joint torque the plant loses (N*m): eq (5)'s tau_f, Coulomb (smoothed) + viscous,
+        plus the drives' torque ripple A_i sin(N q_i + phi_i) (cogging; position-periodic)."""
+        tau = np.asarray(self.coulomb) * np.tanh(dq / self.stribeck_velocity) + np.asarray(
             self.viscous
         ) * dq
+        if self.ripple_periods:
+            tau = tau + np.asarray(self.ripple_amplitude) * np.sin(
+                self.ripple_periods * q + np.asarray(self.ripple_phase)
+            )
+        return tau
 
 
 class Backend(abc.ABC):

@@ -1,0 +1,169 @@
+"""Per-step numba kernels of the environment's hot path.
+
+A control step handles a handful of 4-vectors; as numpy calls that is ~60 calls of ~1 us each,
+which was most of the step time (measured: 117 us of Python per 1 ms step against ~150 us of
+physics). These kernels do the same arithmetic in one call each. The maths is documented where
+it is used: :mod:`delta4_env.safety` (command limits) and :mod:`delta4_env.env` (observation,
+reward of eq 7 errors, termination).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+STATUS_NONFINITE = -1
+FLAG_CLIPPED = 1
+FLAG_TORQUE = 2
+FLAG_POSITION = 4
+FLAG_VELOCITY = 8
+
+TERM_NONE = 0
+TERM_NONFINITE = 1
+TERM_CLOSURE = 2
+TERM_JOINT_LIMIT = 3
+
+
+@njit(cache=True)
+def limit_command(
+    tau: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+    torque_limit: float,
+    lower: float,
+    upper: float,
+    vmax: float,
+) -> tuple[np.ndarray, int]:
+    """Safety layer: saturate |tau|, drop torque pushing past a soft limit or above vmax.
+
+    Returns (safe torque, flags) with flags FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY, or
+    flags = STATUS_NONFINITE (and zero torque) if any command is not finite.
+    Positive torque increases q.
+    """
+    out = np.zeros(4)
+    flags = 0
+    for j in range(4):
+        if not np.isfinite(tau[j]):
+            return np.zeros(4), STATUS_NONFINITE
+    for j in range(4):
+        t = tau[j]
+        if t > torque_limit:
+            t = torque_limit
+            flags |= FLAG_TORQUE
+        elif t < -torque_limit:
+            t = -torque_limit
+            flags |= FLAG_TORQUE
+        if (t > 0.0 and q[j] > upper) or (t < 0.0 and q[j] < lower):
+            t = 0.0
+            flags |= FLAG_POSITION
+        if (t > 0.0 and dq[j] > vmax) or (t < 0.0 and dq[j] < -vmax):
+            t = 0.0
+            flags |= FLAG_VELOCITY
+        out[j] = t
+    return out, flags
+
+
+@njit(cache=True)
+def action_to_torque(
+    action: np.ndarray, peak: float, fault_joint: int, fault_scale: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Clip the normalized action to [-1, 1] (exactly the bound), scale to N*m, apply a fault.
+
+    Returns (clipped action, torque, status): status FLAG_CLIPPED if any entry was clipped,
+    STATUS_NONFINITE if any entry is NaN or inf. ``fault_joint`` < 0 means no active fault.
+    """
+    clipped = np.empty(4)
+    tau = np.empty(4)
+    status = 0
+    for j in range(4):
+        a = action[j]
+        if not np.isfinite(a):
+            return clipped, tau, STATUS_NONFINITE
+        if a > 1.0:
+            a = 1.0
+            status = FLAG_CLIPPED
+        elif a < -1.0:
+            a = -1.0
+            status = FLAG_CLIPPED
+        clipped[j] = a
+        tau[j] = a * peak
+    if fault_joint >= 0:
+        tau[fault_joint] *= fault_scale
+    return clipped, tau, status
+
+
+@njit(cache=True)
+def measure(
+    q: np.ndarray,
+    dq: np.ndarray,
+    q_noise: np.ndarray,
+    dq_noise: np.ndarray,
+    resolution: float,
+    q_prev: np.ndarray,
+    diff_dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sensor model: q + noise rounded to the encoder resolution (if > 0); dq + noise, or, if
+    ``diff_dt`` > 0, the backward difference (q_meas - q_prev) / diff_dt as an MCU computes it."""
+    qm = q + q_noise
+    if resolution > 0.0:
+        qm = np.round(qm / resolution) * resolution
+    if diff_dt > 0.0:
+        return qm, (qm - q_prev) / diff_dt + dq_noise
+    return qm, dq + dq_noise
+
+
+@njit(cache=True)
+def observe(
+    q: np.ndarray,
+    q_meas: np.ndarray,
+    dq_meas: np.ndarray,
+    ref_row: np.ndarray,
+    obs_low: np.ndarray,
+    obs_high: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """Observation [q, dq, q_ref, dq_ref, ddq_ref, e, eps] (float32, clipped to its Box) from
+    the measured state; the true tracking error e = q_ref - q, eps = H e (eq 7), and their
+    squared norms |e|^2, |eps|^2 (rad^2)."""
+    obs = np.empty(28, dtype=np.float32)
+    e = np.empty(4)
+    eps = np.empty(4)
+    em = np.empty(4)
+    for j in range(4):
+        e[j] = ref_row[j] - q[j]
+        em[j] = ref_row[j] - q_meas[j]
+    for j in range(4):
+        n = (j + 1) % 4
+        eps[j] = e[j] - e[n]
+        obs[j] = q_meas[j]
+        obs[4 + j] = dq_meas[j]
+        obs[20 + j] = em[j]
+        obs[24 + j] = em[j] - em[n]
+    for j in range(12):
+        obs[8 + j] = ref_row[j]
+    for j in range(28):
+        if not obs[j] >= obs_low[j]:  # also maps NaN to the lower bound
+            obs[j] = obs_low[j]
+        elif obs[j] > obs_high[j]:
+            obs[j] = obs_high[j]
+    e2 = 0.0
+    eps2 = 0.0
+    for j in range(4):
+        e2 += e[j] * e[j]
+        eps2 += eps[j] * eps[j]
+    return obs, e, eps, e2, eps2
+
+
+@njit(cache=True)
+def termination(
+    q: np.ndarray, dq: np.ndarray, closure: float, max_closure: float, lower: float, upper: float
+) -> tuple[int, int]:
+    """(code, joint): TERM_NONFINITE, TERM_CLOSURE (closure > max_closure) or TERM_JOINT_LIMIT."""
+    for j in range(4):
+        if not (np.isfinite(q[j]) and np.isfinite(dq[j])):
+            return TERM_NONFINITE, j
+    if not closure <= max_closure:
+        return TERM_CLOSURE, -1
+    for j in range(4):
+        if q[j] < lower or q[j] > upper:
+            return TERM_JOINT_LIMIT, j
+    return TERM_NONE, -1

@@ -1,0 +1,186 @@
+"""Disturbances the paper names: friction, sensor noise, model error, external force, faults.
+
+A :class:`Disturbances` set is split where it acts:
+
+- the *plant* (friction, payload, link mass/length errors, an external platform force) becomes
+  the backend's :class:`~delta4_env.backends.base.PlantConfig` (:func:`make_plant`);
+- the *sensors* (encoder quantization, angle and velocity noise) act on what the env observes;
+- the *actuators* (a fault ``J:SCALE@T``) act on the commanded torque.
+
+Presets: ``none``, ``paper-rig`` (the default: the paper's rig, calibrated once, see the README)
+and one preset per single effect (``friction``, ``ripple``, ``encoder``, ``noise``,
+``model-error``, ``push``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+
+from delta4_env.backends.base import ExternalForce, PlantConfig
+from delta4_env.description import RobotDescription
+
+FOUR = tuple[float, float, float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class ActuatorFault:
+    """Joint ``joint`` (0-based) delivers ``scale`` times its command from time ``start`` s."""
+
+    joint: int
+    scale: float
+    start: float
+
+    @property
+    def spec(self) -> str:
+        return f"{self.joint + 1}:{self.scale:g}@{self.start:g}"
+
+
+_FAULT_RE = re.compile(r"^\s*([1-4])\s*:\s*([-+0-9.eE]+)\s*@\s*([-+0-9.eE]+)\s*$")
+
+
+def parse_fault(spec: str) -> ActuatorFault:
+    """Parse ``J:SCALE@T`` (J counted from 1), e.g. ``2:0.5@2``: joint 2 at half torque from 2 s."""
+    m = _FAULT_RE.match(spec or "")
+    if not m:
+        raise ValueError(
+            f"bad fault spec {spec!r}: expected J:SCALE@T with J in 1..4, e.g. 2:0.5@2"
+        )
+    try:
+        scale, start = float(m.group(2)), float(m.group(3))
+    except ValueError:
+        raise ValueError(f"bad fault spec {spec!r}: SCALE and T must be numbers") from None
+    if not (math.isfinite(scale) and 0.0 <= scale <= 2.0):
+        raise ValueError(f"bad fault spec {spec!r}: SCALE must be within 0..2")
+    if not (math.isfinite(start) and start >= 0.0):
+        raise ValueError(f"bad fault spec {spec!r}: T must be >= 0 s")
+    return ActuatorFault(int(m.group(1)) - 1, scale, start)
+
+
+@dataclasses.dataclass(frozen=True)
+class Disturbances:
+    """One disturbance model (SI units). All fields default to 'off'."""
+
+    coulomb: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m
+    viscous: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m*s/rad
+    quantize_encoder: bool = False  # round q to the encoder resolution
+    encoder_counts_per_rev: int | None = None  # counts the MCU sees; None: description's bits
+    velocity_from_difference: bool = False  # dq = backward difference of measured q over dt
+    angle_noise_std: float = 0.0  # rad, white noise on measured q
+    velocity_noise_std: float = 0.0  # rad/s, white noise on measured dq
+    ripple_amplitude: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m, drive torque ripple (cogging)
+    ripple_periods: int = 0  # ripple periods per motor revolution
+    ripple_phase: FOUR = (0.0, 0.0, 0.0, 0.0)  # rad
+    payload_mass: float = 0.0  # kg added at the end-effector
+    link_mass_error: float = 0.0  # relative error of every link mass (plant vs nominal)
+    link_length_error: float = 0.0  # relative error of L1 and L2 (plant vs nominal)
+    external_force: ExternalForce = ExternalForce()
+    fault: ActuatorFault | None = None
+
+    def with_fault(self, fault: ActuatorFault | str | None) -> Disturbances:
+        if isinstance(fault, str):
+            fault = parse_fault(fault)
+        return dataclasses.replace(self, fault=fault)
+
+    @property
+    def has_sensor_effects(self) -> bool:
+        return (
+            self.quantize_encoder
+            or self.velocity_from_difference
+            or self.angle_noise_std > 0
+            or self.velocity_noise_std > 0
+        )
+
+
+#: The paper's rig, calibrated once for all controllers (README, "Disturbance model").
+PAPER_RIG = Disturbances(
+    coulomb=(0.06, 0.04, 0.08, 0.05),
+    viscous=(0.01, 0.01, 0.01, 0.01),
+    ripple_amplitude=(0.2, 0.2, 0.2, 0.2),
+    ripple_periods=24,
+    ripple_phase=(0.0, 1.7, 3.1, 4.6),
+    quantize_encoder=True,
+    encoder_counts_per_rev=16000,  # MR-JE-A encoder pulse output, 4000 pulses/rev, x4 decoding
+    velocity_from_difference=True,  # the MCU differentiates counts over one 1 ms period
+)
+
+PRESETS: dict[str, Disturbances] = {
+    "none": Disturbances(),
+    "paper-rig": PAPER_RIG,
+    "friction": Disturbances(coulomb=PAPER_RIG.coulomb, viscous=PAPER_RIG.viscous),
+    "ripple": Disturbances(
+        ripple_amplitude=PAPER_RIG.ripple_amplitude,
+        ripple_periods=PAPER_RIG.ripple_periods,
+        ripple_phase=PAPER_RIG.ripple_phase,
+    ),
+    "encoder": Disturbances(
+        quantize_encoder=True, encoder_counts_per_rev=16000, velocity_from_difference=True
+    ),
+    "noise": Disturbances(angle_noise_std=2e-5, velocity_noise_std=0.01),
+    "model-error": Disturbances(payload_mass=0.2, link_mass_error=0.1, link_length_error=0.005),
+    "push": Disturbances(external_force=ExternalForce((3.0, 0.0, 0.0), 3.0, 6.0)),
+}
+DEFAULT_PRESET = "paper-rig"
+
+
+def preset(name: str | Disturbances) -> Disturbances:
+    """A preset by name (or a :class:`Disturbances` passed through)."""
+    if isinstance(name, Disturbances):
+        return name
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown disturbance preset {name!r}: choose one of {', '.join(PRESETS)}"
+        ) from None
+
+
+def plant_description(nominal: RobotDescription, dist: Disturbances) -> RobotDescription:
+    """The simulated robot's truth: nominal description with model errors and payload."""
+    if not (dist.link_mass_error or dist.link_length_error or dist.payload_mass):
+        return nominal
+    m, length = 1.0 + dist.link_mass_error, 1.0 + dist.link_length_error
+    return nominal.with_changes(
+        upper_arm_mass=nominal.upper_arm_mass * m,
+        rod_mass=nominal.rod_mass * m,
+        platform_half_mass=nominal.platform_half_mass * m,
+        upper_arm_length=nominal.upper_arm_length * length,
+        lower_arm_length=nominal.lower_arm_length * length,
+        payload_mass=nominal.payload_mass + dist.payload_mass,
+    )
+
+
+def make_plant(
+    nominal: RobotDescription, dist: Disturbances | str = DEFAULT_PRESET
+) -> PlantConfig:
+    """The backend's plant for a disturbance model (friction adds to the description's own)."""
+    dist = preset(dist)
+    return PlantConfig(
+        description=plant_description(nominal, dist),
+        coulomb=tuple(np.add(nominal.coulomb_friction, dist.coulomb).tolist()),
+        viscous=tuple(np.add(nominal.viscous_friction, dist.viscous).tolist()),
+        ripple_amplitude=dist.ripple_amplitude,
+        ripple_periods=dist.ripple_periods,
+        ripple_phase=dist.ripple_phase,
+        external_force=dist.external_force,
+    )
+
+
+class SensorModel:
+    """Encoder quantization and white noise on the measured joint state (seeded per episode).
+
+    The per-step arithmetic is :func:`delta4_env._kernels.measure`; noise is drawn from the
+    env's seeded generator.
+    """
+
+    def __init__(self, desc: RobotDescription, dist: Disturbances) -> None:
+        counts = dist.encoder_counts_per_rev
+        resolution = desc.encoder_resolution if counts is None else 2.0 * math.pi / counts
+        self.resolution = resolution if dist.quantize_encoder else 0.0
+        self.velocity_from_difference = dist.velocity_from_difference
+        self.angle_std = dist.angle_noise_std
+        self.velocity_std = dist.velocity_noise_std
+        self.active = dist.has_sensor_effects

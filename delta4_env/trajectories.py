@@ -1,0 +1,234 @@
+"""Cartesian trajectories f(t) -> (X, Y, Z, theta) in m and rad, and the joint reference.
+
+Built-ins carry exact time derivatives. A user callable ``f(t) -> (x, y, z, theta)`` (scalar t)
+is accepted too; its Cartesian derivatives are taken by a 4th-order central difference of f
+(step 1e-3 s; give it a ``derivatives(t) -> (x, x_dot, x_ddot)`` attribute for exact ones).
+The joint reference q_d, q_d_dot, q_d_ddot then comes from the IK (eq 3) and the exact
+differentiated closure equations, once per episode (:func:`joint_reference`), never per step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from delta4_env import kinematics
+from delta4_env.description import RobotDescription
+from delta4_env.errors import UnreachablePoseError
+
+Derivatives = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """A named Cartesian path with a natural period (the default episode duration)."""
+
+    name: str
+    period: float
+    derivatives: Callable[[np.ndarray], Derivatives]
+    doc: str = ""
+
+    def sample(self, t: np.ndarray) -> Derivatives:
+        """(x, x_dot, x_ddot), each (n, 4), at times t (n,)."""
+        x, xd, xdd = self.derivatives(np.asarray(t, dtype=float))
+        return np.asarray(x, float), np.asarray(xd, float), np.asarray(xdd, float)
+
+
+def _stack(*cols: np.ndarray | float, like: np.ndarray) -> np.ndarray:
+    return np.stack([np.broadcast_to(np.asarray(c, float), like.shape) for c in cols], axis=-1)
+
+
+def circle(radius: float = 0.100, z: float = -0.500, period: float = 10.0) -> Trajectory:
+    """The paper's circle, eq (36): P = (100 cos 0.2 pi t, 100 sin 0.2 pi t, -500) mm, theta = 0."""
+    w = 2.0 * math.pi / period
+
+    def f(t: np.ndarray) -> Derivatives:
+        c, s = np.cos(w * t), np.sin(w * t)
+        zero = np.zeros_like(t)
+        return (
+            _stack(radius * c, radius * s, z, zero, like=t),
+            _stack(-radius * w * s, radius * w * c, zero, zero, like=t),
+            _stack(-radius * w * w * c, -radius * w * w * s, zero, zero, like=t),
+        )
+
+    return Trajectory("circle", period, f, "paper circle, eq (36): r = 0.1 m, Z = -0.5 m, 10 s")
+
+
+def figure_eight(amplitude: float = 0.080, z: float = -0.500, period: float = 8.0) -> Trajectory:
+    """Lissajous figure-eight X = A sin(wt), Y = A/2 sin(2wt), theta = 0."""
+    w = 2.0 * math.pi / period
+
+    def f(t: np.ndarray) -> Derivatives:
+        zero = np.zeros_like(t)
+        a, b = amplitude, amplitude / 2
+        return (
+            _stack(a * np.sin(w * t), b * np.sin(2 * w * t), z, zero, like=t),
+            _stack(a * w * np.cos(w * t), 2 * b * w * np.cos(2 * w * t), zero, zero, like=t),
+            _stack(-a * w * w * np.sin(w * t), -4 * b * w * w * np.sin(2 * w * t), zero, zero,
+                   like=t),
+        )
+
+    return Trajectory("figure8", period, f, "figure-eight, 0.16 x 0.08 m at Z = -0.5 m, 8 s")
+
+
+def helix(
+    radius: float = 0.060, depth: float = 0.040, turns: int = 3, period: float = 12.0,
+    theta_amplitude: float = 0.5,
+) -> Trajectory:
+    """Helix: ``turns`` circles while Z goes down and back by ``depth``; theta = A sin(2 w_z t)."""
+    w = 2.0 * math.pi * turns / period
+    wz = 2.0 * math.pi / period
+    z0 = -0.500
+
+    def f(t: np.ndarray) -> Derivatives:
+        c, s = np.cos(w * t), np.sin(w * t)
+        cz, sz = np.cos(wz * t), np.sin(wz * t)
+        th, thd, thdd = (
+            theta_amplitude * np.sin(2 * wz * t),
+            2 * wz * theta_amplitude * np.cos(2 * wz * t),
+            -4 * wz * wz * theta_amplitude * np.sin(2 * wz * t),
+        )
+        return (
+            _stack(radius * c, radius * s, z0 + depth / 2 * cz, th, like=t),
+            _stack(-radius * w * s, radius * w * c, -depth / 2 * wz * sz, thd, like=t),
+            _stack(-radius * w * w * c, -radius * w * w * s, -depth / 2 * wz * wz * cz, thdd,
+                   like=t),
+        )
+
+    return Trajectory("helix", period, f, "helix, 3 turns of r = 0.06 m, Z +-0.02 m, theta +-0.5 rad")
+
+
+def pick_and_place(
+    span: float = 0.100, lift: float = 0.060, theta_turn: float = 0.6, period: float = 4.0
+) -> Trajectory:
+    """Pick at X = -span, place at X = +span and back: lift mid-way, turn theta by ``theta_turn``."""
+    w = 2.0 * math.pi / period
+    z_low = -0.540
+
+    def f(t: np.ndarray) -> Derivatives:
+        c, s = np.cos(w * t), np.sin(w * t)
+        c2, s2 = np.cos(2 * w * t), np.sin(2 * w * t)
+        zero = np.zeros_like(t)
+        # Z = z_low + lift sin^2(wt) = z_low + lift (1 - cos 2wt) / 2
+        return (
+            _stack(-span * c, zero, z_low + lift * (1 - c2) / 2, theta_turn * (1 - c) / 2, like=t),
+            _stack(span * w * s, zero, lift * w * s2, theta_turn * w * s / 2, like=t),
+            _stack(span * w * w * c, zero, 2 * lift * w * w * c2, theta_turn * w * w * c / 2,
+                   like=t),
+        )
+
+    return Trajectory(
+        "pick_and_place", period, f, "pick-and-place cycle, +-0.1 m, 0.06 m lift, theta 0..0.6 rad"
+    )
+
+
+BUILTINS: dict[str, Callable[[], Trajectory]] = {
+    "circle": circle,
+    "figure8": figure_eight,
+    "helix": helix,
+    "pick_and_place": pick_and_place,
+}
+
+
+def from_callable(func: Callable[[float], Any], name: str = "custom", period: float = 10.0):
+    """Wrap a user function f(t) -> (x, y, z, theta) (m, rad) as a :class:`Trajectory`."""
+    exact = getattr(func, "derivatives", None)
+    user_period = float(getattr(func, "period", period))
+
+    def evaluate(t: np.ndarray) -> np.ndarray:
+        out = np.array([np.asarray(func(float(ti)), dtype=float) for ti in np.ravel(t)])
+        if out.ndim != 2 or out.shape[1] != 4:
+            raise ValueError(
+                f"trajectory {name!r} must return (x, y, z, theta), got shape {out.shape[1:]}"
+            )
+        return out.reshape(np.shape(t) + (4,))
+
+    def f(t: np.ndarray) -> Derivatives:
+        if exact is not None:
+            return exact(t)
+        h = 1e-3
+        p = [evaluate(t + k * h) for k in (-2, -1, 0, 1, 2)]
+        xd = (p[0] - 8 * p[1] + 8 * p[3] - p[4]) / (12 * h)
+        xdd = (-p[0] + 16 * p[1] - 30 * p[2] + 16 * p[3] - p[4]) / (12 * h * h)
+        return p[2], xd, xdd
+
+    return Trajectory(name, user_period, f, f"user callable {name}")
+
+
+def resolve(spec: str | Trajectory | Callable[[float], Any]) -> Trajectory:
+    """A built-in name, ``module:attr`` (importable from the current PYTHONPATH), or a callable."""
+    if isinstance(spec, Trajectory):
+        return spec
+    if callable(spec):
+        return from_callable(spec, getattr(spec, "__name__", "custom"))
+    if not isinstance(spec, str):
+        raise ValueError(f"trajectory must be a name, 'module:attr' or a callable, got {spec!r}")
+    if spec in BUILTINS:
+        return BUILTINS[spec]()
+    if ":" not in spec:
+        raise ValueError(
+            f"unknown trajectory {spec!r}: use one of {', '.join(BUILTINS)} or 'module:attr'"
+        )
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"cannot import trajectory module {module_name!r}: {exc}") from None
+    func = getattr(module, attr, None)
+    if func is None:
+        raise ValueError(f"module {module_name!r} has no attribute {attr!r}")
+    if isinstance(func, Trajectory):
+        return func
+    if not callable(func):
+        raise ValueError(f"trajectory {spec!r} is not callable")
+    return from_callable(func, spec)
+
+
+@dataclasses.dataclass(frozen=True)
+class JointReference:
+    """A sampled reference for one episode: times, poses and joint q_d, q_d_dot, q_d_ddot."""
+
+    t: np.ndarray  # (n,)
+    x: np.ndarray  # (n, 4)
+    q: np.ndarray  # (n, 4)
+    dq: np.ndarray
+    ddq: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps in the episode (one fewer than the samples)."""
+        return len(self.t) - 1
+
+
+def joint_reference(
+    desc: RobotDescription, trajectory: Trajectory, duration: float, dt: float
+) -> JointReference:
+    """q_d(t), q_d_dot, q_d_ddot on t = 0, dt, ..., duration from the IK and its Jacobians.
+
+    Raises :class:`UnreachablePoseError` naming the first unreachable pose and its time, also
+    when the reference would leave the joint limits.
+    """
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    n = int(round(duration / dt))
+    t = np.arange(n + 1) * dt
+    x, xd, xdd = trajectory.sample(t)
+    q = kinematics.inverse(desc, x, t)
+    outside = (q < desc.joint_lower) | (q > desc.joint_upper)
+    if np.any(outside):
+        k, arm = np.argwhere(outside)[0]
+        raise UnreachablePoseError(
+            f"trajectory {trajectory.name!r}: pose {np.round(x[k], 4).tolist()} at t = "
+            f"{t[k]:.4g} s needs q{arm + 1} = {math.degrees(q[k, arm]):.2f} deg, outside the "
+            "joint limits"
+        )
+    dq = kinematics.joint_velocities(desc, x, xd, q)
+    ddq = kinematics.joint_accelerations(desc, x, xd, xdd, q, dq)
+    if not (np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
+        raise UnreachablePoseError(f"trajectory {trajectory.name!r} passes through a singularity")
+    return JointReference(t, x, q, dq, ddq)
