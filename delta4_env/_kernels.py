@@ -167,3 +167,24 @@ def termination(
         if q[j] < lower or q[j] > upper:
             return TERM_JOINT_LIMIT, j
     return TERM_NONE, -1
+
+
+@njit(cache=True)
+def joint_loss_torque(
+    q: np.ndarray,
+    dq: np.ndarray,
+    coulomb: np.ndarray,
+    viscous: np.ndarray,
+    stribeck_velocity: float,
+    ripple_amplitude: np.ndarray,
+    ripple_periods: float,
+    ripple_phase: np.ndarray,
+) -> np.ndarray:
+    """Friction (eq 5's tau_f: Coulomb smoothed by tanh, viscous) plus torque ripple (N*m)."""
+    out = np.empty(4)
+    for j in range(4):
+        t = coulomb[j] * np.tanh(dq[j] / stribeck_velocity) + viscous[j] * dq[j]
+        if ripple_periods != 0.0:
+            t += ripple_amplitude[j] * np.sin(ripple_periods * q[j] + ripple_phase[j])
+        out[j] = t
+    return out

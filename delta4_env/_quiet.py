@@ -1,27 +1,40 @@
-"""Silence C-level stdout (PyBullet prints banners there, which would corrupt ``--json``)."""
+"""Silence C-level output (PyBullet prints banners there, which would corrupt ``--json``)."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import sys
 from collections.abc import Iterator
 
 
 @contextlib.contextmanager
-def quiet_stdout() -> Iterator[None]:
-    """Redirect file descriptor 1 to /dev/null for the duration of the block."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stdout (e.g. captured)
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
+def quiet_stdout(stderr: bool = True) -> Iterator[None]:
+    """Redirect file descriptor 1 (and 2) to /dev/null for the duration of the block."""
+    streams = [sys.stdout] + ([sys.stderr] if stderr else [])
+    fds = []
+    for stream in streams:
+        try:
+            stream.flush()
+            fds.append(stream.fileno())
+        except (AttributeError, OSError, ValueError):  # no real file descriptor (captured)
+            pass
+    saved = [os.dup(fd) for fd in fds]
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), fd)
+            for fd in fds:
+                os.dup2(devnull.fileno(), fd)
         yield
     finally:
-        os.dup2(saved, fd)
-        os.close(saved)
+        _flush_c_stdio()  # C's buffered stdout would otherwise print the banner at exit
+        for fd, old in zip(fds, saved, strict=True):
+            os.dup2(old, fd)
+            os.close(old)
+
+
+def _flush_c_stdio() -> None:
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass

@@ -73,7 +73,7 @@ class Disturbances:
     velocity_noise_std: float = 0.0  # rad/s, white noise on measured dq
     ripple_amplitude: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m, drive torque ripple (cogging)
     ripple_periods: int = 0  # ripple periods per motor revolution
-    ripple_phase: FOUR = (0.0, 0.0, 0.0, 0.0)  # rad
+    ripple_phase: FOUR | None = (0.0, 0.0, 0.0, 0.0)  # rad; None: drawn per episode from the seed
     payload_mass: float = 0.0  # kg added at the end-effector
     link_mass_error: float = 0.0  # relative error of every link mass (plant vs nominal)
     link_length_error: float = 0.0  # relative error of L1 and L2 (plant vs nominal)
@@ -99,9 +99,9 @@ class Disturbances:
 PAPER_RIG = Disturbances(
     coulomb=(0.06, 0.04, 0.08, 0.05),
     viscous=(0.01, 0.01, 0.01, 0.01),
-    ripple_amplitude=(0.2, 0.2, 0.2, 0.2),
+    ripple_amplitude=(0.35, 0.35, 0.35, 0.35),
     ripple_periods=24,
-    ripple_phase=(0.0, 1.7, 3.1, 4.6),
+    ripple_phase=None,  # each motor's cogging phase is unknown: drawn from the episode seed
     quantize_encoder=True,
     encoder_counts_per_rev=16000,  # MR-JE-A encoder pulse output, 4000 pulses/rev, x4 decoding
     velocity_from_difference=True,  # the MCU differentiates counts over one 1 ms period
@@ -164,7 +164,7 @@ def make_plant(
         viscous=tuple(np.add(nominal.viscous_friction, dist.viscous).tolist()),
         ripple_amplitude=dist.ripple_amplitude,
         ripple_periods=dist.ripple_periods,
-        ripple_phase=dist.ripple_phase,
+        ripple_phase=dist.ripple_phase or (0.0, 0.0, 0.0, 0.0),
         external_force=dist.external_force,
     )
 

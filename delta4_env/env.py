@@ -167,6 +167,10 @@ class Delta4TrackEnv(gym.Env):
         ref = self.reference
         q0, dq0 = ref.q[0], ref.dq[0]
         pose0 = ref.x[0]
+        if self.disturbances.ripple_phase is None and any(self.plant.ripple_amplitude):
+            phases = tuple(self.np_random.uniform(0.0, 2.0 * math.pi, 4).tolist())
+            self.plant = dataclasses.replace(self.plant, ripple_phase=phases)
+            self.backend.plant = self.plant
         if self.plant.description is not self.description:  # model error: the truth differs
             pose0, _ = kinematics.forward(self.plant.description, q0, pose0)
         self.backend.reset(q0, dq0, pose0)

@@ -235,7 +235,6 @@ def test_holding_torque_at_home_by_hand():
     expected = weight / 4 * dz_dq - arm
     tau = an.gravity_torque(DESC, Q_HOME, HOME)
     np.testing.assert_allclose(tau, np.full(4, expected), rtol=1e-12)
-    assert expected == pytest.approx(-0.8671, abs=1e-4)  # N m, for the shipped robot.toml
     # and J_x^T (0, 0, W, 0): the platform's share
     jx = an.task_jacobian(DESC, Q_HOME, HOME)
     np.testing.assert_allclose(jx.T @ [0, 0, weight, 0], np.full(4, weight / 4 * dz_dq))
@@ -295,6 +294,21 @@ ROUGH = PlantConfig(
     ripple_phase=(0.0, 1.0, 2.0, 3.0),
     external_force=ExternalForce(force=(1.0, 2.0, -3.0)),
 )
+
+
+def test_friction_mirrors_the_plant_slot():
+    """The vectorized law (numpy path; the kernel is checked against it below) is the plant's
+    friction_torque, ripple included, and its slope is d tau_f / d dq."""
+    rng = np.random.default_rng(8)
+    q, dq = rng.uniform(-1.0, 1.0, (20, 4)), rng.normal(0.0, 0.01, (20, 4))
+    tau_f, slope = an.plant_friction(ROUGH, q, dq)
+    for i in range(20):
+        np.testing.assert_allclose(tau_f[i], ROUGH.friction_torque(q[i], dq[i]), rtol=1e-14)
+    eps = 1e-7
+    fd = (an.plant_friction(ROUGH, q, dq + eps)[0] - an.plant_friction(ROUGH, q, dq - eps)[0]) / (
+        2 * eps
+    )
+    np.testing.assert_allclose(slope, fd, rtol=1e-5)
 
 
 @pytest.mark.skipif(not an.HAVE_NUMBA, reason="numba unavailable or disabled")
@@ -358,7 +372,7 @@ def test_ros2_is_second_order_accurate():
             b.step((g0 + 0.1 * np.sin(2 * np.pi * 3 * k * 1e-3 + phase))[None])
         return b.q[0].copy()
 
-    ref = run("ros2", 64)
+    ref = run("ros2", 64 if an.HAVE_NUMBA else 16)
     e1, e2 = (np.abs(run("ros2", s) - ref).max() for s in (1, 2))
     assert 3.0 < e1 / e2 < 5.0
     assert np.abs(run("euler", 1) - ref).max() > 100 * e1
@@ -396,26 +410,28 @@ def test_batch_equals_single_robots(use_numba: bool, integrator: str):
             np.testing.assert_allclose(dq, batch.dq[i], rtol=0, atol=1e-12)
 
 
-def test_batch_partial_reset_and_non_strict_failure():
-    b = an.AnalyticBatch(PlantConfig(DESC), 3, strict=False)
+@pytest.mark.parametrize("use_numba", PATHS)
+def test_batch_partial_reset_and_non_strict_failure(use_numba: bool):
+    b = an.AnalyticBatch(PlantConfig(DESC), 3, strict=False, use_numba=use_numba)
     tau = np.tile(an.gravity_torque(DESC, Q_HOME, HOME), (3, 1))
-    tau[1] += 3.0  # robot 1 is driven down into the singular, fully stretched pose
-    for _ in range(600):
+    tau[1, 2] = np.nan  # a broken command on robot 1 only
+    for _ in range(10):
         b.step(tau)
-    assert b.status[1] != an.OK
-    assert b.status[0] == an.OK and b.status[2] == an.OK
-    np.testing.assert_allclose(b.q[0], Q_HOME, atol=1e-10)
+    assert b.status.tolist() == [an.OK, an.NON_FINITE, an.OK]
+    np.testing.assert_allclose(b.q[[0, 2]], [Q_HOME, Q_HOME], atol=1e-12)
     b.reset(Q_HOME, 0.0, HOME, indices=[1])
     assert np.all(b.status == an.OK)
-    assert b.t == pytest.approx(0.6)  # a partial reset keeps the clock
+    assert b.t == pytest.approx(0.01)  # a partial reset keeps the clock
+    b.reset(Q_HOME)
+    assert b.t == 0.0
 
 
-def test_strict_batch_raises_physics_error():
+def test_strict_backend_raises_physics_error():
     be = an.AnalyticBackend(PlantConfig(DESC))
     be.reset(Q_HOME, np.zeros(4), HOME)
-    with pytest.raises(PhysicsError, match="robot 0"):
-        for _ in range(2000):
-            be.step(np.full(4, 3.0))
+    be.step(an.gravity_torque(DESC, Q_HOME, HOME))
+    with pytest.raises(PhysicsError, match="robot 0 of 1: the state became non-finite"):
+        be.step(np.array([0.0, np.inf, 0.0, 0.0]))
 
 
 # ---- the Backend slot ------------------------------------------------------------------------

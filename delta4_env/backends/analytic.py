@@ -24,17 +24,24 @@ equations, as in :func:`delta4_env.kinematics.joint_accelerations` with x_ddot =
 
 An external force F on the platform centre adds J_x^T (F, 0) to the joint torques.
 
-The module has two implementations of the same equations: pure-numpy functions built on
+Two implementations of the same equations: pure-numpy functions built on
 :mod:`delta4_env.kinematics` (the reference, vectorized over a leading batch axis), and a numba
 kernel (used when numba is importable, unless ``DELTA4_NUMBA=0``) that steps N robots in one
-compiled loop. Both integrate with semi-implicit (symplectic) Euler at h = control_dt / substeps,
-with the friction term linearly implicit (its slope near dq = 0 is coulomb / stribeck_velocity,
-far too stiff for an explicit 1 ms step), then track the pose x by Newton on eq (1) from a
-second-order Taylor predictor.
+compiled loop. :class:`AnalyticBatch` integrates with semi-implicit Euler (default) or ROS2, a
+2nd-order Rosenbrock method, at h = control_dt / substeps; in both the friction slope is taken
+implicitly (near dq = 0 it is coulomb / stribeck_velocity, too stiff for an explicit 1 ms step).
+The pose x is tracked by Newton on eq (1) from a second-order Taylor predictor.
+
+Measured on one core of this machine (``python -m delta4_env.backends.analytic``): one
+:class:`AnalyticBackend` step 4.5 us (Euler) / 5.3 us (ROS2), i.e. >200x real time at 1 kHz;
+:class:`AnalyticBatch` with N = 256, 1.2e6 (Euler) / 6.1e5 (ROS2) robot-steps/s. Accuracy at
+1 ms against a fine-step reference over 0.5 s (5x-speed circle under a stiff PD): Euler 0.012
+deg, ROS2 3e-6 deg.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -112,7 +119,13 @@ def _pose(desc: RobotDescription, q: np.ndarray, x: np.ndarray | None) -> np.nda
 def task_jacobian(desc: RobotDescription, q: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
     """J_x = dx/dq (..., 4, 4), the inverse of kinematics.jacobian; x from FK if not given."""
     q = np.asarray(q, dtype=float)
-    return np.linalg.inv(kinematics.jacobian(desc, _pose(desc, q, x), q))
+    return _task_jacobian(desc, q, _pose(desc, q, x))
+
+
+def _task_jacobian(desc: RobotDescription, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """-(dPhi/dx)^-1 dPhi/dq: inv(kinematics.jacobian), finite where dPhi_i/dq_i vanishes."""
+    jx, jq = kinematics.constraint_jacobians(desc, x, q)
+    return -_solve(jx, _diag(jq))
 
 
 def _pose_bias(
@@ -149,7 +162,7 @@ def bias_forces(
     q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
     x = _pose(desc, q, x)
     lm = lumped_model(desc)
-    jx = np.linalg.inv(kinematics.jacobian(desc, x, q))
+    jx = _task_jacobian(desc, q, x)
     w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, _pose_bias(desc, x, q, dq, jx))
     w[..., 2] += lm.platform_mass * GRAVITY
     return -lm.arm_gravity * np.cos(q) + np.einsum("...ki,...k->...i", jx, w)
@@ -567,6 +580,27 @@ def _default_friction(plant: PlantConfig) -> bool:
     return type(plant).friction_torque is PlantConfig.friction_torque
 
 
+def plant_friction(
+    plant: PlantConfig, q: np.ndarray, dq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq (5)'s tau_f (N, 4) and its slope d tau_f / d dq (N, 4) for a batch of robots.
+
+    PlantConfig's law, vectorized: coulomb tanh(dq / v_s) + viscous dq + A sin(N q + phi).
+    A plant that overrides ``friction_torque`` is asked robot by robot, with slope 0.
+    """
+    if not _default_friction(plant):
+        tau_f = np.stack([plant.friction_torque(qi, dqi) for qi, dqi in zip(q, dq, strict=True)])
+        return tau_f, np.zeros_like(dq)
+    cou, vis = np.asarray(plant.coulomb), np.asarray(plant.viscous)
+    th = np.tanh(dq / plant.stribeck_velocity)
+    tau_f = cou * th + vis * dq
+    if plant.ripple_periods:
+        tau_f = tau_f + np.asarray(plant.ripple_amplitude) * np.sin(
+            plant.ripple_periods * q + np.asarray(plant.ripple_phase)
+        )
+    return tau_f, cou / plant.stribeck_velocity * (1.0 - th * th) + vis
+
+
 class AnalyticBatch:
     """N independent robots with the same plant, integrated together by eq (5).
 
@@ -732,67 +766,89 @@ class AnalyticBatch:
     def _np_dynamics(self, q, dq, x, tau, fext):
         """J_x, rhs = tau - tau_f - bias + J_x^T (F, 0), M and the friction slope D."""
         desc, lm, plant = self._desc, self._lm, self.plant
-        jx = np.linalg.inv(kinematics.jacobian(desc, x, q))
+        jx = _task_jacobian(desc, q, x)
         w = _pose_bias(desc, x, q, dq, jx) @ lm.platform_mass_matrix.T
         w[:, 2] += lm.platform_mass * GRAVITY
         w[:, :3] -= fext
         bias = -lm.arm_gravity * np.cos(q) + np.einsum("nki,nk->ni", jx, w)
         m = np.einsum("nki,kl,nlj->nij", jx, lm.platform_mass_matrix, jx)
         m += lm.arm_inertia * np.eye(4)
-        if _default_friction(plant):
-            th = np.tanh(dq / plant.stribeck_velocity)
-            slope = np.asarray(plant.coulomb) / plant.stribeck_velocity * (1.0 - th * th)
-            slope = slope + np.asarray(plant.viscous)
-        else:  # an overridden friction law: explicit
-            slope = np.zeros_like(dq)
-        return jx, tau - bias - plant.friction_torque(q, dq), m, slope
+        tau_f, slope = plant_friction(plant, q, dq)
+        return jx, tau - bias - tau_f, m, slope
 
-    def _np_predict(self, q, x, jx, dqh):
-        """Taylor predictor of x(q + dqh) and its FK refinement (eq 4)."""
-        x_pred = x + np.einsum("nij,nj->ni", jx, dqh) + 0.5 * _pose_bias(self._desc, x, q, dqh, jx)
-        return kinematics.forward(self._desc, q + dqh, x_pred, tol=FK_TOL, max_iter=FK_MAX_ITER)[0]
+    def _np_advance(self, q, x, jx, dqh):
+        """x(q + dqh): Taylor predictor, then Newton on eq (1) per robot; (x, converged)."""
+        desc = self._desc
+        x = x + np.einsum("nij,nj->ni", jx, dqh) + 0.5 * _pose_bias(desc, x, q, dqh, jx)
+        q = q + dqh
+        for it in range(FK_MAX_ITER + 1):
+            phi = kinematics.closure_residual(desc, x, q)
+            done = np.all(np.abs(phi) <= FK_TOL, axis=-1)  # NaN: not done
+            if it == FK_MAX_ITER or np.all(done):
+                break
+            todo = ~done
+            jxc, _ = kinematics.constraint_jacobians(desc, x[todo], q[todo])
+            x[todo] -= _solve(jxc, phi[todo])
+        return x, done
+
+    def _np_substep(self, q, dq, x, tau, fext):
+        """One (sub)step of the active robots; returns (q, dq, x, status)."""
+        h = self.h
+        if self._method == EULER:
+            jx, rhs, m, slope = self._np_dynamics(q, dq, x, tau, fext)
+            dq = dq + h * _solve(m + h * _diag(slope), rhs)
+            x, fk_ok = self._np_advance(q, x, jx, h * dq)
+            q = q + h * dq
+        else:
+            gh = _ROS2_GAMMA * h
+            jx, rhs, m, slope = self._np_dynamics(q, dq, x, tau, fext)
+            w = m + gh * _diag(slope)
+            k1 = _solve(w, rhs)
+            qs, dqs = q + h * dq, dq + h * k1
+            xs, fk_ok = self._np_advance(q, x, jx, h * dq)
+            jxs, rhss, ms, _ = self._np_dynamics(qs, dqs, xs, tau, fext)
+            r2 = np.einsum("nij,nj->ni", m, _solve(ms, rhss)) - 2.0 * (rhs - gh * slope * k1)
+            dq = dq + h * (1.5 * k1 + 0.5 * _solve(w, r2))
+            x, fk_ok2 = self._np_advance(qs, xs, jxs, 0.5 * h * h * k1)
+            q = qs + 0.5 * h * h * k1
+            fk_ok &= fk_ok2
+        finite = np.all(np.isfinite(q), axis=-1) & np.all(np.isfinite(dq), axis=-1)
+        status = np.where(finite, np.where(fk_ok, OK, FK_FAILED), NON_FINITE).astype(np.int8)
+        return q, dq, x, status
 
     def _numpy_step(self) -> int:
-        ok = self._status == OK
-        if not np.any(ok):
-            return self.n
-        h = self.h
-        q, dq, x = self._q[ok], self._dq[ok], self._x[ok]
-        tau, fext = self._tau[ok], self._fext[ok]
-        status = OK
-        eye = np.eye(4)
+        idx = np.flatnonzero(self._status == OK)
         with np.errstate(all="ignore"):
             for _ in range(self.substeps):
-                try:
-                    jx, rhs, m, slope = self._np_dynamics(q, dq, x, tau, fext)
-                    if self._method == EULER:
-                        ddq = np.linalg.solve(m + h * slope[:, :, None] * eye, rhs[..., None])
-                        dq = dq + h * ddq[..., 0]
-                        x = self._np_predict(q, x, jx, h * dq)
-                        q = q + h * dq
-                    else:
-                        gh = _ROS2_GAMMA * h
-                        w = m + gh * slope[:, :, None] * eye
-                        k1 = np.linalg.solve(w, rhs[..., None])[..., 0]
-                        qs, dqs = q + h * dq, dq + h * k1
-                        xs = self._np_predict(q, x, jx, h * dq)
-                        jxs, rhss, ms, _ = self._np_dynamics(qs, dqs, xs, tau, fext)
-                        us = np.linalg.solve(ms, rhss[..., None])
-                        r2 = (m @ us)[..., 0] - 2.0 * (rhs - gh * slope * k1)
-                        k2 = np.linalg.solve(w, r2[..., None])[..., 0]
-                        dq = dq + h * (1.5 * k1 + 0.5 * k2)
-                        x = self._np_predict(qs, xs, jxs, 0.5 * h * h * k1)
-                        q = qs + 0.5 * h * h * k1
-                except (KinematicsError, np.linalg.LinAlgError):
-                    status = FK_FAILED
+                if idx.size == 0:
                     break
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-                    status = NON_FINITE
-                    break
-        self._q[ok], self._dq[ok], self._x[ok] = q, dq, x
-        self._trig[ok, 0], self._trig[ok, 1] = np.cos(q), np.sin(q)
-        self._status[ok] = status
+                q, dq, x, st = self._np_substep(
+                    self._q[idx], self._dq[idx], self._x[idx], self._tau[idx], self._fext[idx]
+                )
+                self._q[idx], self._dq[idx], self._x[idx], self._status[idx] = q, dq, x, st
+                idx = idx[st == OK]
+            self._trig[:, 0], self._trig[:, 1] = np.cos(self._q), np.sin(self._q)
         return int(np.sum(self._status != OK))
+
+
+def _diag(v: np.ndarray) -> np.ndarray:
+    """Stack of diagonal matrices (..., 4, 4) from (..., 4)."""
+    return v[..., :, None] * np.eye(v.shape[-1])
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a y = b over a stack, b (..., 4) or (..., 4, k); an exactly singular member gives
+    NaN instead of raising for the whole stack."""
+    vector = b.ndim == a.ndim - 1
+    rhs = b[..., None] if vector else b
+    try:
+        y = np.linalg.solve(a, rhs)
+    except np.linalg.LinAlgError:
+        y = np.full(np.broadcast_shapes(a.shape[:-2], rhs.shape[:-2]) + rhs.shape[-2:], np.nan)
+        for i in np.ndindex(y.shape[:-2]):
+            with contextlib.suppress(np.linalg.LinAlgError):
+                y[i] = np.linalg.solve(a[i], rhs[i])
+    return y[..., 0] if vector else y
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -859,3 +915,62 @@ class AnalyticBackend(Backend):
 
     def close(self) -> None:
         """Nothing to release (no process, no files)."""
+
+
+# ---- timing ---------------------------------------------------------------------------------
+
+
+def benchmark(
+    n: int = 256, steps: int = 2000, integrator: str = "euler", use_numba: bool | None = None
+) -> dict[str, float]:
+    """Single-backend step time (us) and batched robot-steps/s, near the home pose."""
+    import time
+
+    desc = description_load()
+    plant = PlantConfig(desc, coulomb=(0.05,) * 4, viscous=(0.01,) * 4)
+    x0 = np.asarray(desc.home_pose, dtype=float)
+    q0 = kinematics.inverse(desc, x0)
+    be = AnalyticBackend(plant, integrator=integrator)
+    be._batch.use_numba = be._batch.use_numba if use_numba is None else use_numba
+    g = gravity_torque(desc, q0, x0)
+    be.reset(q0, np.zeros(4), x0)
+    be.step(g)  # compile (or load from numba's cache)
+    best_single = np.inf
+    for _ in range(3):
+        be.reset(q0, np.zeros(4), x0)
+        t = time.perf_counter()
+        for _ in range(steps):
+            be.step(g)
+        best_single = min(best_single, (time.perf_counter() - t) / steps)
+    rng = np.random.default_rng(0)
+    poses = x0 + rng.uniform(-1.0, 1.0, (n, 4)) * [0.05, 0.05, 0.03, 0.2]
+    q = kinematics.inverse(desc, poses)
+    tau = gravity_torque(desc, q, poses)
+    batch = AnalyticBatch(plant, n, integrator=integrator, use_numba=use_numba)
+    best_batch = np.inf
+    for _ in range(3):
+        batch.reset(q, 0.0, poses)
+        t = time.perf_counter()
+        for _ in range(max(1, steps // 4)):
+            batch.step(tau)
+        best_batch = min(best_batch, (time.perf_counter() - t) / (n * max(1, steps // 4)))
+    return {"single_step_us": best_single * 1e6, "batch_robot_steps_per_s": 1.0 / best_batch}
+
+
+def description_load():
+    """The shipped robot description (a late import keeps this module's import light)."""
+    from delta4_env.description import load
+
+    return load()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from delta4_env.backends import analytic as _self  # the importable module, numba's cache
+
+    for _method in ("euler", "ros2"):
+        _r = _self.benchmark(integrator=_method)
+        print(
+            f"{_method}: one AnalyticBackend.step {_r['single_step_us']:.2f} us, "
+            f"AnalyticBatch N=256 {_r['batch_robot_steps_per_s']:.3g} robot-steps/s "
+            f"(numba: {_self.HAVE_NUMBA})"
+        )

@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 
 import numpy as np
 
+from delta4_env._kernels import joint_loss_torque
 from delta4_env.description import RobotDescription
 
 
@@ -53,17 +55,23 @@ class PlantConfig:
         """True when the plant adds any joint torque of its own (friction or ripple)."""
         return any(self.coulomb) or any(self.viscous) or any(self.ripple_amplitude)
 
+    @functools.cached_property
+    def _loss_args(self) -> tuple:
+        return (
+            np.asarray(self.coulomb, dtype=float),
+            np.asarray(self.viscous, dtype=float),
+            float(self.stribeck_velocity),
+            np.asarray(self.ripple_amplitude, dtype=float),
+            float(self.ripple_periods),
+            np.asarray(self.ripple_phase, dtype=float),
+        )
+
     def friction_torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """Joint torque the plant loses (N*m): eq (5)'s tau_f, Coulomb (smoothed) + viscous,
-        plus the drives' torque ripple A_i sin(N q_i + phi_i) (cogging; position-periodic)."""
-        tau = np.asarray(self.coulomb) * np.tanh(dq / self.stribeck_velocity) + np.asarray(
-            self.viscous
-        ) * dq
-        if self.ripple_periods:
-            tau = tau + np.asarray(self.ripple_amplitude) * np.sin(
-                self.ripple_periods * q + np.asarray(self.ripple_phase)
-            )
-        return tau
+        """Joint torque the plant loses (N*m): eq (5)'s tau_f, coulomb * tanh(dq / v_s) +
+        viscous * dq, plus the drives' torque ripple A_i sin(N q_i + phi_i) (cogging)."""
+        return joint_loss_torque(
+            np.asarray(q, dtype=float), np.asarray(dq, dtype=float), *self._loss_args
+        )
 
 
 class Backend(abc.ABC):

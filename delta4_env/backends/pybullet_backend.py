@@ -324,6 +324,11 @@ class PyBulletBackend(Backend):
             self._time += self.physics_dt
         self._read_state()
 
+    def physics_step(self, tau: np.ndarray) -> None:
+        """The model alone: set torques and step the physics once (``delta4 perf``'s raw rate)."""
+        self._c_torque(forces=tau)
+        self._c_step()
+
     def _read_state(self) -> None:
         """Arm angles/velocities and rod quaternions, all current, in one PyBullet call."""
         s = self._c_states()

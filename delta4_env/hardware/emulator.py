@@ -88,6 +88,7 @@ class Emulator:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._frozen = threading.Event()
+        self._paused = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
         self._frames_tx = 0
@@ -124,6 +125,7 @@ class Emulator:
         next_tick = self._clock() + self.dt
         while not self._stop.is_set():
             if self._frozen.is_set():  # a hung MCU: reads nothing, ticks nothing
+                self._paused.set()
                 time.sleep(self.dt)
                 next_tick = self._clock() + self.dt
                 continue
@@ -134,7 +136,7 @@ class Emulator:
                 wake = min(wake, due)
             timeout = 0.0 if self.busy_poll else max(0.0, wake - now)
             readable, _, _ = select.select([fd], [], [], timeout)
-            if readable:
+            if readable and not self._frozen.is_set():
                 try:
                     data = os.read(fd, 4096)
                 except BlockingIOError:
@@ -240,7 +242,10 @@ class Emulator:
     def freeze(self, frozen: bool = True) -> None:
         """A hung MCU: it stops reading and answering (the host must time out, not hang)."""
         if frozen:
+            self._paused.clear()
             self._frozen.set()
+            if self._thread is not None and self._thread.is_alive():
+                self._paused.wait(1.0)  # return only once the loop has stopped answering
         else:
             self._frozen.clear()
 

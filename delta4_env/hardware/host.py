@@ -143,6 +143,12 @@ class SerialBackend(Backend):
         self.safety_flags = 0
         self._mcu_seq: int | None = None
         self._last_rx = 0.0
+        #: MCU-side events (unsolicited STATEs): (mcu_time_us, state, fault_flags), newest last
+        self.mcu_events: collections.deque[tuple[int, McuState, int]] = collections.deque(
+            maxlen=100
+        )
+        #: MCU clock (us) at which the last TORQUE was applied (from its STATE reply)
+        self.last_command_mcu_time_us: int | None = None
         # timing
         self._deadline: float | None = None
         self._last_send: float | None = None
@@ -383,6 +389,8 @@ class SerialBackend(Backend):
                 )
         else:
             self._rtts.append(now - t_send)
+            if reply.reply == Reply.OK:
+                self.last_command_mcu_time_us = reply.mcu_time_us
             if reply.reply not in (Reply.OK, Reply.STALE_SEQ):
                 raise BackendError(
                     f"MCU refused TORQUE: reply {_reply_name(reply.reply)}, state "
@@ -433,6 +441,15 @@ class SerialBackend(Backend):
     def applied_torque(self) -> np.ndarray:
         """What the MCU reports it outputs to the drives (N*m)."""
         return self._tau_applied.copy()
+
+    def watchdog_latency_mcu(self) -> float | None:
+        """Last command -> the MCU's watchdog trip, in s on the MCU's clock (None if no trip)."""
+        if self.last_command_mcu_time_us is None:
+            return None
+        for t_us, _, flags in reversed(self.mcu_events):
+            if flags & Fault.WATCHDOG:
+                return ((t_us - self.last_command_mcu_time_us) & 0xFFFFFFFF) * 1e-6
+        return None
 
     def timing_stats(self) -> dict[str, Any]:
         """Loop timing since construction: period and round trip p50/p99/max (ms), overruns."""
@@ -507,6 +524,8 @@ class SerialBackend(Backend):
         self.fault_flags = msg.fault_flags
         self.mcu_time_us = msg.mcu_time_us
         self.mcu_rx_bad_frames = msg.rx_bad_frames
+        if msg.reply == Reply.EVENT:
+            self.mcu_events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))
         if msg.fault_flags & ESTOP_FAULTS and self.mcu_state != McuState.ESTOP:
             self.mcu_state = McuState.ESTOP  # defensive: trust the flag over the state byte
 

@@ -1,0 +1,121 @@
+"""Scoring any policy on ``Delta4Track-v0`` with the paper's metrics.
+
+A policy is anything with the stable-baselines3 predictor shape
+``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)``:
+the classical controllers of :mod:`baselines` and the RL agents alike, so both are measured by
+the same code. RMSE is eq (37) over the whole run, in degrees (the unit of Tables 2 and 3):
+tracking per joint, synchronization per adjacent pair (1&2, 2&3, 3&4, 4&1; eps = H e, eq 7).
+Errors are taken from the true joint angles (the simulator's), not the measured ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Predictor(Protocol):
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclasses.dataclass
+class EpisodeTrace:
+    """Per-step signals of one episode (rad), for figures."""
+
+    t: np.ndarray
+    q_ref: np.ndarray
+    q: np.ndarray
+    e: np.ndarray
+    eps: np.ndarray
+    action: np.ndarray
+
+
+@dataclasses.dataclass
+class EpisodeResult:
+    """The paper's metrics for one episode, plus what a run needs to be trusted."""
+
+    steps: int
+    duration_s: float
+    tracking_rmse_deg: list[float]
+    sync_rmse_deg: list[float]
+    max_closure_error_mm: float | None
+    terminated: bool
+    termination_reason: str | None
+    wall_s: float
+    trace: EpisodeTrace | None = None
+
+    @property
+    def mean_tracking_deg(self) -> float:
+        return float(np.mean(self.tracking_rmse_deg))
+
+    @property
+    def mean_sync_deg(self) -> float:
+        return float(np.mean(self.sync_rmse_deg))
+
+
+def rmse(errors: np.ndarray) -> np.ndarray:
+    """Eq (37): sqrt(mean(error^2)) per column."""
+    return np.sqrt(np.mean(np.square(errors), axis=0))
+
+
+def run_episode(env: Any, policy: Predictor, seed: int | None = 0, record: bool = False
+                ) -> EpisodeResult:
+    """Roll ``policy`` out for one episode of ``env`` (a Delta4Track env, wrapped or not)."""
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    base = env.unwrapped
+    n = base.reference.steps
+    e = np.zeros((n, 4))
+    eps = np.zeros((n, 4))
+    actions = np.zeros((n, 4)) if record else None
+    q_true = np.zeros((n, 4)) if record else None
+    closure_max: float | None = None
+    state = None
+    episode_start = np.ones((1,), dtype=bool)
+    steps = 0
+    terminated = False
+    reason = None
+    for k in range(n):
+        action, state = policy.predict(obs, state=state, episode_start=episode_start,
+                                       deterministic=True)
+        episode_start = np.zeros((1,), dtype=bool)
+        obs, _, terminated, truncated, info = env.step(action)
+        e[k] = info["tracking_error"]
+        eps[k] = info["sync_error"]
+        c = info.get("closure_error_m")
+        if c is not None and math.isfinite(c):
+            closure_max = c if closure_max is None else max(closure_max, c)
+        if record:
+            actions[k] = action
+            q_true[k] = base.reference.q[k + 1] - e[k]
+        steps = k + 1
+        if terminated or truncated:
+            reason = info.get("termination_reason")
+            break
+    e, eps = e[:steps], eps[:steps]
+    trace = None
+    if record:
+        ref = base.reference
+        trace = EpisodeTrace(ref.t[1 : steps + 1], ref.q[1 : steps + 1], q_true[:steps], e, eps,
+                             actions[:steps])
+    return EpisodeResult(
+        steps=steps,
+        duration_s=steps * base.dt,
+        tracking_rmse_deg=np.degrees(rmse(e)).tolist() if steps else [math.nan] * 4,
+        sync_rmse_deg=np.degrees(rmse(eps)).tolist() if steps else [math.nan] * 4,
+        max_closure_error_mm=None if closure_max is None else closure_max * 1e3,
+        terminated=bool(terminated),
+        termination_reason=reason,
+        wall_s=time.perf_counter() - start,
+        trace=trace,
+    )

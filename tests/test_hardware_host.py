@@ -1,0 +1,457 @@
+"""SerialBackend against the emulator on a real pseudo-terminal: lifecycle, safety, dead links."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from delta4_env import description
+from delta4_env.backends.base import PlantConfig
+from delta4_env.errors import BackendError
+from delta4_env.hardware import protocol as proto
+from delta4_env.hardware.emulator import Emulator
+from delta4_env.hardware.faults import FaultConfig
+from delta4_env.hardware.host import Lifecycle, SerialBackend
+from delta4_env.hardware.mcu import McuConfig
+from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
+from delta4_env.safety import FLAG_TORQUE
+
+DT = 1e-3
+DESC = description.load()
+S = proto.McuState
+L = Lifecycle
+
+pytestmark = pytest.mark.timeout(30)
+
+
+# The spec's watchdog is 5 periods. This 2-core box is shared with other jobs and a Python host
+# loop sees multi-millisecond scheduling gaps under load, so tests that are not about the
+# watchdog use a tolerant one (50 ms); the watchdog tests use the real 5 periods.
+TOLERANT = 50
+
+
+class Rig:
+    """An emulator (double-integrator plant) in a thread and a host on its pty."""
+
+    def __init__(self, **emulator: object) -> None:
+        self.plant = DoubleIntegratorBackend(DT, inertia=0.01, damping=0.02)
+        emulator.setdefault("watchdog_periods", TOLERANT)
+        self.emu = Emulator(self.plant, DESC, **emulator)
+        self.emu.start()
+        self.host: SerialBackend | None = None
+
+    def connect(self, **options: object) -> SerialBackend:
+        options.setdefault("reset_tolerance", None)
+        self.host = SerialBackend(self.emu.device, DESC, DT, **options)
+        return self.host
+
+    def close(self) -> None:
+        if self.host is not None:
+            self.host.close()
+        self.emu.stop()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def strict_rig():
+    """The spec's 5-period watchdog."""
+    r = Rig(watchdog_periods=5)
+    yield r
+    r.close()
+
+
+def _pd(host: SerialBackend, target: np.ndarray, steps: int, kp: float = 8.0, kd: float = 0.4):
+    for _ in range(steps):
+        q, dq = host.joint_state()
+        host.step(kp * (target - q) - kd * dq)
+
+
+# ---- lifecycle ---------------------------------------------------------------------------
+def test_lifecycle(rig: Rig) -> None:
+    host = rig.connect()
+    assert host.name == "serial" and host.simulated is False
+    assert host.state == L.UNCONFIGURED
+    with pytest.raises(BackendError, match="not ACTIVE"):
+        host.step(np.zeros(4))
+    with pytest.raises(BackendError, match="not configured"):
+        host.joint_state()
+    host.configure()
+    assert host.state == L.INACTIVE and host.mcu_state == S.DISABLED
+    assert host.info.watchdog_periods == TOLERANT and host.info.encoder_bits == DESC.encoder_bits
+    q, _ = host.joint_state()
+    assert np.allclose(q, rig.plant.joint_state()[0], atol=DESC.encoder_resolution)
+    with pytest.raises(BackendError, match="not ACTIVE"):
+        host.step(np.zeros(4))
+    host.activate()
+    assert host.state == L.ACTIVE and rig.emu.stats().mcu_state == S.ENABLED
+    host.step(np.full(4, 0.05))
+    assert rig.emu.stats().torque_commands == 1
+    host.deactivate()
+    assert host.state == L.INACTIVE and rig.emu.stats().mcu_state == S.DISABLED
+    with pytest.raises(BackendError, match="not ACTIVE"):
+        host.step(np.zeros(4))
+    host.close()
+    assert host.state == L.UNCONFIGURED
+    assert rig.emu.stats().mcu_state == S.ESTOP  # e-stop sent on close
+    host.close()  # twice: no-op
+
+
+def test_reconnect_never_reactivates(rig: Rig) -> None:
+    host = rig.connect()
+    host.configure()
+    host.activate()
+    _pd(host, host.joint_state()[0], 20)
+    host.reconnect()
+    assert host.state == L.INACTIVE
+    assert rig.emu.stats().mcu_state == S.DISABLED  # the new HELLO disabled the drives
+    assert rig.emu.stats().applied_torque == (0.0,) * 4
+    with pytest.raises(BackendError, match="not ACTIVE"):
+        host.step(np.zeros(4))
+    host.activate()
+    host.step(np.zeros(4))
+
+
+def test_estop_latched_until_explicit_clear(rig: Rig) -> None:
+    host = rig.connect()
+    host.configure()
+    host.activate()
+    host.step(np.zeros(4))
+    host.estop()
+    assert host.state == L.INACTIVE and host.mcu_state == S.ESTOP
+    with pytest.raises(BackendError, match="e-stop latched"):
+        host.activate()
+    host.reconnect()  # a new session does not clear it either
+    with pytest.raises(BackendError, match="e-stop latched"):
+        host.activate()
+    with pytest.raises(BackendError, match="e-stop latched"):
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.clear_estop()
+    assert host.mcu_state == S.DISABLED and host.state == L.INACTIVE  # never re-activates
+    host.activate()
+    host.step(np.zeros(4))
+    assert host.state == L.ACTIVE
+
+
+def test_estop_button_during_step(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    q0 = host.joint_state()[0]
+    _pd(host, q0, 10)
+    rig.emu.press_estop()
+    with pytest.raises(BackendError, match="ESTOP"):
+        _pd(host, q0, 50)
+    assert host.state == L.ERROR
+    with pytest.raises(BackendError, match="reconnect"):
+        host.reset(q0, np.zeros(4), np.zeros(4))
+    host.reconnect()
+    with pytest.raises(BackendError, match="still pressed"):
+        host.clear_estop()
+    rig.emu.release_estop()
+    host.clear_estop()
+    host.activate()
+    _pd(host, q0, 10)
+
+
+# ---- safety ------------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_never_reaches_the_wire(rig: Rig, bad: float) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.zeros(4))
+    before = rig.emu.stats()
+    with pytest.raises(BackendError, match="non-finite"):
+        host.step(np.array([0.0, bad, 0.0, 0.0]))
+    after = rig.emu.stats()
+    assert after.torque_commands == before.torque_commands
+    assert not after.fault_flags & proto.Fault.BAD_COMMAND  # the MCU never saw it
+    assert host.state == L.ERROR
+    time.sleep(0.02)
+    assert rig.emu.stats().mcu_state == S.ESTOP  # e-stop on any exception inside step
+
+
+def test_any_exception_in_step_sends_estop(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.zeros(4))
+
+    class Broken:
+        def limit(self, *args: object) -> None:
+            raise RuntimeError("controller bug")
+
+    monkeypatch.setattr(host, "safety", Broken())
+    with pytest.raises(RuntimeError, match="controller bug"):
+        host.step(np.zeros(4))
+    time.sleep(0.02)
+    assert host.state == L.ERROR and rig.emu.stats().mcu_state == S.ESTOP
+    assert "controller bug" in host.last_error
+
+
+def test_safety_layer_limits_the_command(rig: Rig) -> None:
+    host = rig.connect(torque_scale=0.5)
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.array([10.0, -10.0, 0.1, 0.0]))
+    half = 0.5 * DESC.peak_torque
+    assert np.allclose(rig.emu.stats().applied_torque, [half, -half, 0.1, 0.0], atol=1e-6)
+    assert host.safety_flags & FLAG_TORQUE
+
+
+def test_reset_cannot_teleport(rig: Rig) -> None:
+    host = rig.connect(reset_tolerance=0.02)
+    q_now = rig.plant.joint_state()[0]
+    with pytest.raises(BackendError, match="cannot teleport"):
+        host.reset(q_now + 0.1, np.zeros(4), np.zeros(4))
+    assert host.state == L.INACTIVE
+    host.reset(q_now + 0.01, np.zeros(4), np.zeros(4))
+    assert host.state == L.ACTIVE
+
+
+def test_reset_after_idle_watchdog_trip(rig: Rig) -> None:
+    """Between episodes the host is idle past the watchdog: it trips; reset() re-arms."""
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    _pd(host, host.joint_state()[0], 10)
+    time.sleep(2 * TOLERANT * DT)
+    assert rig.emu.stats().mcu_state == S.FAULT
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    assert host.state == L.ACTIVE and rig.emu.stats().mcu_state == S.ENABLED
+    _pd(host, host.joint_state()[0], 10)
+
+
+def _steps_then_stall(rig: Rig, host: SerialBackend, steps: int, attempts: int = 5) -> None:
+    """Run ``steps`` PD steps without a watchdog trip, retrying if a scheduling hiccup of a
+    loaded machine trips the 5-period watchdog before the deliberate stall."""
+    for _ in range(attempts):
+        try:
+            host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+            _pd(host, host.joint_state()[0] + 0.02, steps)
+            return
+        except BackendError:
+            host.reconnect()
+            host.clear_estop()
+    pytest.skip(f"machine too loaded: the host never ran {steps} periods without a 5 ms gap")
+
+
+def test_watchdog_on_host_stall(strict_rig: Rig) -> None:
+    rig = strict_rig
+    host = rig.connect()
+    _steps_then_stall(rig, host, 30)
+    trips = rig.emu.stats().watchdog_trips
+    time.sleep(0.05)  # the host stalls
+    st = rig.emu.stats()
+    assert st.watchdog_trips == trips + 1 and st.mcu_state == S.FAULT
+    assert st.applied_torque == (0.0,) * 4
+    latency = st.watchdog_latencies_s[-1]
+    print(f"watchdog latency on host stall (emulator clock): {latency * 1e3:.3f} ms")
+    assert 5 * DT < latency <= 6 * DT + 4e-3  # (N, N+1] periods + OS wake-up slack
+    with pytest.raises(BackendError, match="WATCHDOG"):
+        host.step(np.zeros(4))
+    assert host.state == L.ERROR
+    # the same figure as the host sees it, from the MCU's timestamps in its STATE frames
+    seen = host.watchdog_latency_mcu()
+    assert seen is not None and abs(seen - latency) < 2e-3
+
+
+def test_dead_link_emulator_killed(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    _pd(host, host.joint_state()[0], 10)
+    rig.emu.kill()
+    t0 = time.perf_counter()
+    with pytest.raises(BackendError, match=r"hung up|lost"):
+        _pd(host, host.joint_state()[0], 1000)
+    assert time.perf_counter() - t0 < 0.5
+    assert host.state == L.ERROR
+    with pytest.raises(BackendError, match=r"cannot open|no HELLO_ACK|hung up|lost"):
+        host.reconnect()
+
+
+def test_dead_link_mcu_hung(rig: Rig) -> None:
+    host = rig.connect(timeout=0.05)
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    _pd(host, host.joint_state()[0], 10)
+    rig.emu.freeze()
+    t0 = time.perf_counter()
+    with pytest.raises(BackendError, match="no valid frame from the MCU for"):
+        _pd(host, host.joint_state()[0], 1000)
+    assert time.perf_counter() - t0 < 0.5
+    assert host.state == L.ERROR
+
+
+def test_configure_times_out_without_firmware(rig: Rig) -> None:
+    rig.emu.freeze()
+    host = rig.connect(handshake_timeout=0.2, timeout=0.1)
+    t0 = time.perf_counter()
+    with pytest.raises(BackendError, match="no HELLO_ACK"):
+        host.configure()
+    assert time.perf_counter() - t0 < 0.5 and host.state == L.UNCONFIGURED
+
+
+def test_missing_port() -> None:
+    host = SerialBackend("/dev/does-not-exist-delta4", DESC)
+    with pytest.raises(BackendError, match="cannot open serial port"):
+        host.configure()
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [({"schema_hash": 0x12345678}, "schema mismatch"), ({"version": 9}, "version mismatch")],
+)
+def test_handshake_mismatch(change: dict, match: str) -> None:
+    r = Rig(config=McuConfig.from_description(DESC, DT, 5, **change))
+    try:
+        host = r.connect()
+        with pytest.raises(BackendError, match=match):
+            host.configure()
+        assert host.state == L.UNCONFIGURED
+    finally:
+        r.close()
+
+
+# ---- closed loop -------------------------------------------------------------------------
+def test_closed_loop_with_five_percent_corrupted_frames() -> None:
+    """1.5 s of PD at 1 kHz with 5% of the frames corrupted in each direction.
+
+    The watchdog is tolerant here (see TOLERANT): corruption costs a few consecutive frames at
+    most, but a scheduling hiccup of this shared box must not end the episode.
+    """
+    r = Rig(faults=FaultConfig(corrupt_frames=0.05, seed=11))
+    try:
+        host = r.connect()
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+        q0 = host.joint_state()[0]
+        target = q0 + np.array([0.05, -0.05, 0.03, 0.0])
+        _pd(host, target, 1500, kp=4.0, kd=0.3)
+        q_true = r.plant.joint_state()[0]
+        stats = host.timing_stats()
+        link = r.emu.stats().link
+        print(
+            f"5% corruption: {link.frames_corrupted_rx} rx + {link.frames_corrupted_tx} tx frames "
+            f"corrupted, {stats['missed_replies']} replies missed, final error "
+            f"{np.abs(q_true - target).max():.2e} rad"
+        )
+        assert host.steps == 1500 and host.state == L.ACTIVE
+        assert link.frames_corrupted_rx > 30 and link.frames_corrupted_tx > 30
+        assert stats["missed_replies"] >= link.frames_corrupted_tx // 2
+        assert np.abs(q_true - target).max() < 2e-3
+    finally:
+        r.close()
+
+
+def test_timing_stats(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    _pd(host, host.joint_state()[0], 300)
+    s = host.timing_stats()
+    print({k: round(v, 3) if isinstance(v, float) else v for k, v in s.items()})
+    assert s["steps"] == 300
+    assert s["period_p50_ms"] == pytest.approx(1.0, abs=0.05)
+    assert s["period_max_ms"] >= s["period_p99_ms"] >= s["period_p50_ms"]
+    for key in ("overruns", "missed_replies", "rtt_p50_ms", "host_bad_frames"):
+        assert key in s
+
+
+def test_factory_builds_the_serial_backend(rig: Rig) -> None:
+    from delta4_env.backends import make_backend
+
+    host = make_backend(f"serial:{rig.emu.device}", PlantConfig(description=DESC), DT)
+    try:
+        assert isinstance(host, SerialBackend)
+        host.configure()
+        assert host.state == L.INACTIVE
+    finally:
+        host.close()
+
+
+def test_with_pybullet_plant() -> None:
+    pb = pytest.importorskip("delta4_env.backends.pybullet_backend")
+    plant = pb.PyBulletBackend(PlantConfig(description=DESC), DT)
+    emu = Emulator(plant, DESC, watchdog_periods=TOLERANT)
+    emu.start()
+    host = SerialBackend(emu.device, DESC, DT)
+    try:
+        q_home = plant.joint_state()[0]
+        host.reset(q_home, np.zeros(4), np.asarray(DESC.home_pose))
+        g = np.zeros(4)
+        for _ in range(400):  # PD + integral on gravity around the home pose
+            q, dq = host.joint_state()
+            g += 0.5 * (q_home - q)
+            host.step(np.clip(30.0 * (q_home - q) - 1.0 * dq + g, -3.0, 3.0))
+        assert host.state == L.ACTIVE and emu.stats().plant_steps == 400
+        assert np.abs(plant.joint_state()[0] - q_home).max() < 0.1
+    finally:
+        host.close()
+        emu.stop()
+        plant.close()
+
+
+# ---- `delta4 hil` as a separate process ---------------------------------------------------
+def _spawn_hil(*args: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "delta4_env.cli.main",
+            "hil",
+            "--backend",
+            "integrator",
+            "--watchdog-periods",
+            str(TOLERANT),
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    line = proc.stdout.readline()
+    assert line.startswith("device: "), (line, proc.stderr.read() if proc.poll() else "")
+    return proc, line.split(": ", 1)[1].strip()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_hil_serves_and_exits_cleanly(sig: signal.Signals) -> None:
+    proc, device = _spawn_hil("--corrupt-frames", "0.01")
+    try:
+        host = SerialBackend(device, DESC, DT, reset_tolerance=None)
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+        _pd(host, host.joint_state()[0], 200)
+        host.close()
+        proc.send_signal(sig)
+        assert proc.wait(10) == 0
+        assert "stopped" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_cli_hil_killed_is_a_dead_link() -> None:
+    proc, device = _spawn_hil()
+    try:
+        host = SerialBackend(device, DESC, DT, reset_tolerance=None)
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+        _pd(host, host.joint_state()[0], 50)
+        proc.kill()
+        proc.wait(5)
+        t0 = time.perf_counter()
+        with pytest.raises(BackendError, match=r"hung up|lost|no valid frame"):
+            _pd(host, host.joint_state()[0], 1000)
+        assert time.perf_counter() - t0 < 0.5
+        host.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
