@@ -61,9 +61,10 @@ def plan(
     fault: str | None = DEFAULT_FAULT,
     payload: float | None = DEFAULT_PAYLOAD,
     trajectory: str = "circle",
+    description: str | None = None,
 ) -> list[Task]:
     """The paper runs (every controller x seed, seed 0 recorded for figures) + robustness."""
-    base = {"trajectory": trajectory, "disturbance": disturbance}
+    base = {"trajectory": trajectory, "disturbance": disturbance, "description": description}
     tasks = [
         Task("paper", label, spec, base, seed, record=seed == 0)
         for seed in range(seeds)

@@ -52,8 +52,8 @@ def ballistic_start() -> tuple[np.ndarray, np.ndarray]:
 
 
 # (integrator, dt, tolerance on max |E(t) - E(0)| / kinetic energy at t = 0). Measured:
-# euler 1.1e-4 at 1e-5 s (first order), ros2 8.4e-8 at 1e-4 s (second order); the numpy path
-# (no numba) uses dt 10x larger to stay quick: euler 1.1e-3, ros2 8.4e-6.
+# euler 6.8e-5 at 1e-5 s (first order), ros2 9.3e-8 at 1e-4 s (second order); the numpy path
+# (no numba) uses dt 10x larger to stay quick: euler 6.8e-4, ros2 9.4e-6.
 ENERGY_CASES = (
     [("euler", 1e-5, 3e-4), ("ros2", 1e-4, 3e-7)]
     if an.HAVE_NUMBA
@@ -469,3 +469,9 @@ def test_plant_description_is_the_truth():
     for _ in range(20):
         be.step(an.gravity_torque(DESC, Q_HOME, HOME))  # nominal gravity comp: too weak
     assert np.all(be.joint_state()[1] > 0.0)  # the heavier platform sinks
+
+
+def test_benchmark_helpers_run():
+    rate = an.batched_steps_per_second(8, steps=8)
+    assert rate > 0.0
+    assert an.benchmark(4, steps=8)["single_step_us"] > 0.0

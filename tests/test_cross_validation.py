@@ -3,8 +3,8 @@
 Statics must agree closely: the lumped rod masses (half at each end) have the rods' exact
 centre of mass, so gravity is modelled exactly. Dynamics differ by the lumped model's known
 simplification: two end point masses give a rod the rotational inertia m L2^2 / 4 instead of a
-slender rod's m L2^2 / 12 (measured: 6.5-10 % of the excursion with the shipped rods; an
-exact-rod prototype halved that, and with 10x lighter rods the gap falls to ~1.4 %).
+slender rod's m L2^2 / 12 (measured: 7-8 % of the excursion with the shipped rods; an
+exact-rod prototype halved that, and with 10x lighter rods the gap falls to 1.1-1.4 %).
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def test_static_holding_torques_agree_within_2_percent():
             worst = max(worst, float(np.abs(held - g).max() / np.abs(g).max()))
     finally:
         pb.close()
-    assert worst < 0.02  # measured: ~1e-4
+    assert worst < 0.02  # measured: 1.5e-4 at worst
 
 
 def open_loop(backend, x0: np.ndarray, desc) -> tuple[np.ndarray, np.ndarray]:
@@ -95,8 +95,8 @@ OPEN_LOOP_POSES = [
 @pytest.mark.parametrize(
     ("rod_scale", "solver_iterations", "pb_substeps", "tol"),
     [
-        (1.0, 50, 1, 0.12),  # shipped rods, default PyBullet settings: measured 6.5-10 %
-        (0.1, 200, 2, 0.03),  # rods 10x lighter, a converged solver: measured 1.4 %
+        (1.0, 50, 1, 0.12),  # shipped rods, default PyBullet settings: measured 7-8 %
+        (0.1, 200, 2, 0.03),  # rods 10x lighter, a converged solver: measured 1.1-1.4 %
     ],
     ids=["shipped-rods", "light-rods"],
 )

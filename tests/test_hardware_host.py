@@ -56,6 +56,7 @@ class Rig:
         if self.host is not None:
             self.host.close()
         self.emu.stop()
+        assert self.emu.error is None, f"emulator thread crashed: {self.emu.error!r}"
 
 
 @pytest.fixture
@@ -178,7 +179,6 @@ def test_non_finite_never_reaches_the_wire(rig: Rig, bad: float) -> None:
     assert after.torque_commands == before.torque_commands
     assert not after.fault_flags & proto.Fault.BAD_COMMAND  # the MCU never saw it
     assert host.state == L.ERROR
-    time.sleep(0.02)
     assert rig.emu.stats().mcu_state == S.ESTOP  # e-stop on any exception inside step
 
 
@@ -194,7 +194,6 @@ def test_any_exception_in_step_sends_estop(rig: Rig, monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(host, "safety", Broken())
     with pytest.raises(RuntimeError, match="controller bug"):
         host.step(np.zeros(4))
-    time.sleep(0.02)
     assert host.state == L.ERROR and rig.emu.stats().mcu_state == S.ESTOP
     assert "controller bug" in host.last_error
 

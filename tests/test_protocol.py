@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 import math
 import re
@@ -253,3 +254,15 @@ def test_parser_buffer_stays_bounded() -> None:
     parser = proto.Parser()
     parser.feed(bytes(range(256)) * 400)
     assert len(parser._buf) <= proto.OVERHEAD + proto.MAX_PAYLOAD
+
+
+def test_fuzz_script_smoke() -> None:
+    """scripts/fuzz_protocol.py on 200 kB (the full run is >= 1e6 bytes, see the script)."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / "fuzz_protocol.py"
+    spec = importlib.util.spec_from_file_location("fuzz_protocol", path)
+    fuzz = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fuzz)
+    res = fuzz.run(200_000, seed=7)
+    assert res["crashes"] == 0 and res["accepted_corrupt"] == 0
+    assert res["valid_lost_unexplained"] == 0
+    assert res["recovered"] >= res["valid_frames"] - 2 and res["valid_frames"] > 2000

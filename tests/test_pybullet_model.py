@@ -294,6 +294,24 @@ def test_g_two_descriptions_in_one_process_give_two_models():
             be.close()
 
 
+def test_g_reloading_in_one_client_gets_the_new_description(backend):
+    """PyBullet caches a URDF by path within a client: the backend writes a fresh path per load,
+    so loading a changed description into the same client gives the changed model."""
+    bc = backend._client
+
+    def rod_joint_origins(body: int) -> np.ndarray:
+        # parent frame of each rod ball joint, relative to the upper arm's COM (L1 / 2 ahead)
+        return np.array([bc.getJointInfo(body, j)[14] for j in backend.rod_ids])
+
+    first = rod_joint_origins(backend.robot)
+    np.testing.assert_allclose(first[:, 0], DESC.upper_arm_length / 2, atol=1e-12)
+    longer = DESC.with_changes(upper_arm_length=DESC.upper_arm_length + 0.01)
+    backend.description = longer
+    robot, _ = backend._load_bodies()
+    second = rod_joint_origins(robot)
+    np.testing.assert_allclose(second[:, 0], longer.upper_arm_length / 2, atol=1e-12)
+
+
 # ---- (h) the closure measurement ---------------------------------------------------------------
 
 

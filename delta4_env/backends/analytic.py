@@ -51,6 +51,7 @@ import numpy as np
 from delta4_env import kinematics
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.description import RobotDescription
+from delta4_env.description import load as load_description
 from delta4_env.errors import KinematicsError, PhysicsError
 
 GRAVITY = 9.81  # m/s^2, along -z
@@ -926,7 +927,7 @@ def benchmark(
     """Single-backend step time (us) and batched robot-steps/s, near the home pose."""
     import time
 
-    desc = description_load()
+    desc = load_description()
     plant = PlantConfig(desc, coulomb=(0.05,) * 4, viscous=(0.01,) * 4)
     x0 = np.asarray(desc.home_pose, dtype=float)
     q0 = kinematics.inverse(desc, x0)
@@ -957,11 +958,9 @@ def benchmark(
     return {"single_step_us": best_single * 1e6, "batch_robot_steps_per_s": 1.0 / best_batch}
 
 
-def description_load():
-    """The shipped robot description (a late import keeps this module's import light)."""
-    from delta4_env.description import load
-
-    return load()
+def batched_steps_per_second(n: int = 256, steps: int = 500, integrator: str = "euler") -> float:
+    """Robot-steps/s of one :class:`AnalyticBatch` of ``n`` robots on one core (delta4 perf)."""
+    return benchmark(n, steps, integrator)["batch_robot_steps_per_s"]
 
 
 if __name__ == "__main__":  # pragma: no cover

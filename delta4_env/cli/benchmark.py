@@ -38,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="robustness: actuator fault J:SCALE@T (default %(default)s; 'none' skips)")
     p.add_argument("--payload", type=float, default=bench.DEFAULT_PAYLOAD,
                    help="robustness: payload added, kg (default %(default)s; 0 skips)")
+    from delta4_env.cli.common import add_description_argument
+
+    add_description_argument(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-extras", action="store_true",
@@ -132,7 +135,12 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     controllers = _rows(args.no_extras)
-    tasks = bench.plan(controllers, args.seeds, args.disturbance, fault, args.payload or None)
+    if args.description is not None:
+        from delta4_env import description as description_mod
+
+        description_mod.load(args.description)  # refuse a bad file before starting workers
+    tasks = bench.plan(controllers, args.seeds, args.disturbance, fault, args.payload or None,
+                       description=args.description)
     bar, tick = _progress(len(tasks))
     try:
         results = bench.execute(tasks, args.workers, tick)
@@ -191,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "disturbance": args.disturbance,
         "trajectory": "circle",
+        "description": args.description or "delta4_env/data/robot.toml",
         "robustness": robustness,
         "findings": checks,
         "sim_over_paper": ratios,

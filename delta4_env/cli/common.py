@@ -35,6 +35,14 @@ def add_env_arguments(parser: argparse.ArgumentParser, trajectory: bool = True) 
         "--backend", default=DEFAULT_BACKEND, help="pybullet (default), analytic or serial:PORT"
     )
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    add_description_argument(parser)
+
+
+def add_description_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--description", default=None, metavar="TOML",
+        help="robot description file (default: the shipped delta4_env/data/robot.toml)",
+    )
 
 
 def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -45,6 +53,7 @@ def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "disturbance": args.disturbance,
         "fault": args.fault,
         "backend": args.backend,
+        "description": args.description,
     }
     if hasattr(args, "trajectory"):
         kwargs["trajectory"] = args.trajectory

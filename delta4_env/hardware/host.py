@@ -142,7 +142,9 @@ class SerialBackend(Backend):
         self.mcu_rx_bad_frames = 0
         self.safety_flags = 0
         self._mcu_seq: int | None = None
-        self._last_rx = 0.0
+        # first frame sent since the last valid frame received: the dead-link clock starts here,
+        # so that a host that was itself descheduled does not blame the link
+        self._unanswered_since: float | None = None
         #: MCU-side events (unsolicited STATEs): (mcu_time_us, state, fault_flags), newest last
         self.mcu_events: collections.deque[tuple[int, McuState, int]] = collections.deque(
             maxlen=100
@@ -174,6 +176,7 @@ class SerialBackend(Backend):
         self._link.open()
         self._parser.reset()
         self._mcu_seq = None
+        self._unanswered_since = None
         try:
             self._handshake()
             self._poll()
@@ -307,7 +310,7 @@ class SerialBackend(Backend):
         """Send an e-stop and close the port. A second call is a no-op."""
         if self._link.is_open:
             with contextlib.suppress(BackendError):
-                self._send_estop(EstopReason.HOST_CLOSE)
+                self._send_estop(EstopReason.HOST_CLOSE, confirm=0.05)
         self._link.close()
         self._state = Lifecycle.UNCONFIGURED
 
@@ -381,11 +384,12 @@ class SerialBackend(Backend):
         now = time.perf_counter()
         if reply is None:
             self.missed_replies += 1
-            if now - self._last_rx > self.timeout:
+            since = self._unanswered_since
+            if since is not None and now - since > self.timeout:
                 raise LinkError(
                     f"serial link {self.port}: no valid frame from the MCU for "
-                    f"{(now - self._last_rx) * 1e3:.0f} ms (timeout {self.timeout * 1e3:.0f} ms): "
-                    "link dead or MCU hung"
+                    f"{(now - since) * 1e3:.0f} ms of commands (timeout "
+                    f"{self.timeout * 1e3:.0f} ms): link dead or MCU hung"
                 )
         else:
             self._rtts.append(now - t_send)
@@ -452,7 +456,10 @@ class SerialBackend(Backend):
         return None
 
     def timing_stats(self) -> dict[str, Any]:
-        """Loop timing since construction: period and round trip p50/p99/max (ms), overruns."""
+        """Loop timing since construction (ms): the period between commands and the round trip
+        (p50/p99/max), the lateness of each command after its boundary; ``overruns``: steps
+        entered more than 5 % of a period after their boundary (the loop re-anchors after a
+        whole missed period); ``missed_replies``: STATEs not back within ``reply_timeout``."""
         per = _percentiles(self._periods)
         rtt = _percentiles(self._rtts)
         late = _percentiles(self._lateness)
@@ -492,21 +499,32 @@ class SerialBackend(Backend):
             EstopReason.HOST_FAULT if isinstance(exc, BackendError) else EstopReason.HOST_EXCEPTION
         )
         with contextlib.suppress(BackendError):
-            self._send_estop(reason)
+            self._send_estop(reason, confirm=0.02)
 
-    def _send_estop(self, reason: EstopReason) -> None:
-        """Three ESTOP frames back to back: one lost or corrupted frame must not cancel it."""
+    def _send_estop(self, reason: EstopReason, confirm: float = 0.0) -> None:
+        """Three ESTOP frames back to back: one lost or corrupted frame must not cancel it.
+
+        With ``confirm`` > 0, wait up to that long (s) for a STATE showing the e-stop.
+        """
         for _ in range(3):
             self._send(MsgType.ESTOP, reason=int(reason))
+        if confirm > 0:
+            self._await(
+                lambda m: m.type == MsgType.STATE and m.mcu_state == McuState.ESTOP,
+                time.perf_counter() + confirm,
+            )
 
     def _send(self, type_: MsgType, **fields: Any) -> int:
         self._seq = (self._seq + 1) & 0xFFFF
         frame = encode(type_, self._seq, **fields)
-        self._link.write(frame, time.perf_counter() + self.timeout)
+        now = time.perf_counter()
+        self._link.write(frame, now + self.timeout)
+        if self._unanswered_since is None:
+            self._unanswered_since = now
         return self._seq
 
     def _process(self, msg: Message) -> None:
-        self._last_rx = time.perf_counter()
+        self._unanswered_since = None
         if msg.type != MsgType.STATE:
             return
         if self._mcu_seq is not None:
