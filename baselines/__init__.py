@@ -1,7 +1,7 @@
 """The paper's four classical controllers as policies: PID (eq 12), SPID (eq 13),
 SMC (eqs 14-20) and SSMC (eqs 25-31).
 
-Project conventions: e = q_d - q; errors in degrees, u in volts (+-8 V = +- peak torque);
+Project conventions: e = q_d - q; errors in degrees, u in volts (+-8 V = +- rated torque, 1.3 N*m);
 integral gains per second; SMC/SSMC derivatives per control period (see
 :mod:`baselines.controller`). ``make(name)`` builds one with Table 1's gains; every controller
 has ``compute`` (SI in, volts out) and the stable-baselines3 ``predict``.

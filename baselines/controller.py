@@ -6,7 +6,8 @@ Conventions (fixed for the whole project):
   velocity (no numerical differentiation).
 - Units (our reading of Table 1, which states none): errors in DEGREES; u in VOLTS of the
   drives' analog torque input, +-``description.command_full_scale_volts`` (8 V) =
-  +-``description.command_full_scale_torque`` (the rated 1.3 N*m; README, "Units of Table 1"); integral gains (KI, beta) act on integrals over SECONDS. Derivatives are taken per
+  +-``description.command_full_scale_torque`` (the rated 1.3 N*m; README, "Units of
+  Table 1"); integral gains (KI, beta) act on integrals over SECONDS. Derivatives are taken per
   ``derivative_time_unit``: "second", or "sample" = one nominal control period ``dt`` (the
   default of SMC/SSMC, where Table 1 only hangs together this way). Under "sample" the law is
   derived in tau = t / dt, so every first derivative is multiplied by dt and every second

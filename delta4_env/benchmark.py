@@ -71,8 +71,10 @@ def plan(
         for label, spec in controllers
     ]
     if fault:
-        tasks += [Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0)
-                  for label, spec in controllers]
+        tasks += [
+            Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0)
+            for label, spec in controllers
+        ]
     if payload:
         from delta4_env import disturbances as dist_mod
 
@@ -80,8 +82,10 @@ def plan(
             dist_mod.preset(disturbance),
             payload_mass=dist_mod.preset(disturbance).payload_mass + payload,
         )
-        tasks += [Task(f"payload +{payload:g} kg", label, spec, {**base, "disturbance": heavy}, 0)
-                  for label, spec in controllers]
+        tasks += [
+            Task(f"payload +{payload:g} kg", label, spec, {**base, "disturbance": heavy}, 0)
+            for label, spec in controllers
+        ]
     return tasks
 
 
@@ -134,8 +138,13 @@ def aggregate(results: Sequence[tuple[Task, EpisodeResult]], scenario: str) -> d
         sy = np.array([r.sync_rmse_deg for r in mine])
         closures = [r.max_closure_error_mm for r in mine if r.max_closure_error_mm is not None]
         rows[label] = Row(
-            tr.mean(0), tr.std(0), sy.mean(0), sy.std(0), len(mine),
-            sum(r.terminated for r in mine), max(closures) if closures else None,
+            tr.mean(0),
+            tr.std(0),
+            sy.mean(0),
+            sy.std(0),
+            len(mine),
+            sum(r.terminated for r in mine),
+            max(closures) if closures else None,
         )
     return rows
 

@@ -205,7 +205,7 @@ def validate(desc: RobotDescription) -> None:
 
     try:
         q = kinematics.inverse(desc, np.asarray(desc.home_pose))
-    except Exception as exc:  # noqa: BLE001 - re-raised with the field named
+    except Exception as exc:
         raise DescriptionError(
             f"geometry.lower_arm_length / upper_arm_length: the home pose is unreachable ({exc})"
         ) from None

@@ -153,9 +153,7 @@ def plant_description(nominal: RobotDescription, dist: Disturbances) -> RobotDes
     )
 
 
-def make_plant(
-    nominal: RobotDescription, dist: Disturbances | str = DEFAULT_PRESET
-) -> PlantConfig:
+def make_plant(nominal: RobotDescription, dist: Disturbances | str = DEFAULT_PRESET) -> PlantConfig:
     """The backend's plant for a disturbance model (friction adds to the description's own)."""
     dist = preset(dist)
     return PlantConfig(

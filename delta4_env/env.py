@@ -91,7 +91,9 @@ class Delta4TrackEnv(gym.Env):
             raise ValueError(
                 f"unknown render_mode {render_mode!r}: use one of {self.metadata['render_modes']}"
             )
-        if not (isinstance(control_hz, int | float) and math.isfinite(control_hz) and control_hz > 0):
+        if not (
+            isinstance(control_hz, int | float) and math.isfinite(control_hz) and control_hz > 0
+        ):
             raise ValueError(f"control_hz must be a positive number, got {control_hz!r}")
         self.render_mode = render_mode
         self.render_size = render_size
@@ -143,12 +145,26 @@ class Delta4TrackEnv(gym.Env):
         q_lo, q_hi = d.joint_lower - 0.5, d.joint_upper + 0.5
         v = 2.0 * d.max_joint_velocity
         low = np.concatenate(
-            [[q_lo] * 4, [-v] * 4, [q_lo] * 4, [-v] * 4, [-1e4] * 4, [-span - 1] * 4,
-             [-2 * span - 2] * 4]
+            [
+                [q_lo] * 4,
+                [-v] * 4,
+                [q_lo] * 4,
+                [-v] * 4,
+                [-1e4] * 4,
+                [-span - 1] * 4,
+                [-2 * span - 2] * 4,
+            ]
         )
         high = np.concatenate(
-            [[q_hi] * 4, [v] * 4, [q_hi] * 4, [v] * 4, [1e4] * 4, [span + 1] * 4,
-             [2 * span + 2] * 4]
+            [
+                [q_hi] * 4,
+                [v] * 4,
+                [q_hi] * 4,
+                [v] * 4,
+                [1e4] * 4,
+                [span + 1] * 4,
+                [2 * span + 2] * 4,
+            ]
         )
         self.observation_space = gym.spaces.Box(
             low.astype(np.float32), high.astype(np.float32), dtype=np.float32
@@ -214,7 +230,12 @@ class Delta4TrackEnv(gym.Env):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         safety = self.safety
         tau, flags = limit_command(
-            tau, self._q_meas, self._dq_meas, safety.torque, safety.lower, safety.upper,
+            tau,
+            self._q_meas,
+            self._dq_meas,
+            safety.torque,
+            safety.lower,
+            safety.upper,
             safety.velocity,
         )
         self.backend.step(tau)
@@ -232,7 +253,11 @@ class Delta4TrackEnv(gym.Env):
         r_sync = -w.sync * DEG2 * eps2
         r_effort = -w.effort * float(clipped @ clipped) if w.effort else 0.0
         code, joint = termination(
-            q, dq, np.nan if closure is None else closure, self._closure_limit, self._lower,
+            q,
+            dq,
+            np.nan if closure is None else closure,
+            self._closure_limit,
+            self._lower,
             self._upper,
         )
         info: dict[str, Any] = {

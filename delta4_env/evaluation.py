@@ -68,8 +68,9 @@ def rmse(errors: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(errors), axis=0))
 
 
-def run_episode(env: Any, policy: Predictor, seed: int | None = 0, record: bool = False
-                ) -> EpisodeResult:
+def run_episode(
+    env: Any, policy: Predictor, seed: int | None = 0, record: bool = False
+) -> EpisodeResult:
     """Roll ``policy`` out for one episode of ``env`` (a Delta4Track env, wrapped or not)."""
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
@@ -86,8 +87,9 @@ def run_episode(env: Any, policy: Predictor, seed: int | None = 0, record: bool 
     terminated = False
     reason = None
     for k in range(n):
-        action, state = policy.predict(obs, state=state, episode_start=episode_start,
-                                       deterministic=True)
+        action, state = policy.predict(
+            obs, state=state, episode_start=episode_start, deterministic=True
+        )
         episode_start = np.zeros((1,), dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
         e[k] = info["tracking_error"]
@@ -106,8 +108,9 @@ def run_episode(env: Any, policy: Predictor, seed: int | None = 0, record: bool 
     trace = None
     if record:
         ref = base.reference
-        trace = EpisodeTrace(ref.t[1 : steps + 1], ref.q[1 : steps + 1], q_true[:steps], e, eps,
-                             actions[:steps])
+        trace = EpisodeTrace(
+            ref.t[1 : steps + 1], ref.q[1 : steps + 1], q_true[:steps], e, eps, actions[:steps]
+        )
     return EpisodeResult(
         steps=steps,
         duration_s=steps * base.dt,

@@ -71,9 +71,7 @@ def _describe(x: np.ndarray, times: np.ndarray | None, index: tuple[int, ...]) -
     return f"pose (X, Y, Z, theta) = ({pose}){where}"
 
 
-def inverse(
-    desc: RobotDescription, x: np.ndarray, times: np.ndarray | None = None
-) -> np.ndarray:
+def inverse(desc: RobotDescription, x: np.ndarray, times: np.ndarray | None = None) -> np.ndarray:
     """Joint angles q (..., 4) for poses x (..., 4), eq (3) with the corrected root sign.
 
     ``times`` (shape x.shape[:-1]) is only used to name the first unreachable sample.

@@ -12,15 +12,14 @@ import math
 
 import numpy as np
 
-from delta4_env.description import RobotDescription
-
-from delta4_env._kernels import (  # noqa: E402
+from delta4_env._kernels import (
     FLAG_POSITION,
     FLAG_TORQUE,
     FLAG_VELOCITY,
     STATUS_NONFINITE,
     limit_command,
 )
+from delta4_env.description import RobotDescription
 
 __all__ = ["FLAG_POSITION", "FLAG_TORQUE", "FLAG_VELOCITY", "SafetyLimits"]
 
@@ -36,7 +35,9 @@ class SafetyLimits:
 
     @classmethod
     def from_description(
-        cls, desc: RobotDescription, soft_margin: float = math.radians(2.0),
+        cls,
+        desc: RobotDescription,
+        soft_margin: float = math.radians(2.0),
         torque_scale: float = 1.0,
     ) -> SafetyLimits:
         """Soft limits ``soft_margin`` rad inside the hard ones; ``torque_scale`` for bring-up."""
@@ -58,9 +59,7 @@ class SafetyLimits:
         tau = np.asarray(tau, dtype=np.float64)
         if tau.shape != (4,):
             raise ValueError(f"torque command must have shape (4,), got {tau.shape}")
-        safe, flags = limit_command(
-            tau, q, dq, self.torque, self.lower, self.upper, self.velocity
-        )
+        safe, flags = limit_command(tau, q, dq, self.torque, self.lower, self.upper, self.velocity)
         if flags == STATUS_NONFINITE:
             raise ValueError(f"torque command must be finite, got {tau.tolist()}")
         return safe, flags

@@ -69,15 +69,19 @@ def figure_eight(amplitude: float = 0.080, z: float = -0.500, period: float = 8.
         return (
             _stack(a * np.sin(w * t), b * np.sin(2 * w * t), z, zero, like=t),
             _stack(a * w * np.cos(w * t), 2 * b * w * np.cos(2 * w * t), zero, zero, like=t),
-            _stack(-a * w * w * np.sin(w * t), -4 * b * w * w * np.sin(2 * w * t), zero, zero,
-                   like=t),
+            _stack(
+                -a * w * w * np.sin(w * t), -4 * b * w * w * np.sin(2 * w * t), zero, zero, like=t
+            ),
         )
 
     return Trajectory("figure8", period, f, "figure-eight, 0.16 x 0.08 m at Z = -0.5 m, 8 s")
 
 
 def helix(
-    radius: float = 0.060, depth: float = 0.040, turns: int = 3, period: float = 12.0,
+    radius: float = 0.060,
+    depth: float = 0.040,
+    turns: int = 3,
+    period: float = 12.0,
     theta_amplitude: float = 0.5,
 ) -> Trajectory:
     """Helix: ``turns`` circles while Z goes down and back by ``depth``; theta = A sin(2 w_z t)."""
@@ -96,17 +100,20 @@ def helix(
         return (
             _stack(radius * c, radius * s, z0 + depth / 2 * cz, th, like=t),
             _stack(-radius * w * s, radius * w * c, -depth / 2 * wz * sz, thd, like=t),
-            _stack(-radius * w * w * c, -radius * w * w * s, -depth / 2 * wz * wz * cz, thdd,
-                   like=t),
+            _stack(
+                -radius * w * w * c, -radius * w * w * s, -depth / 2 * wz * wz * cz, thdd, like=t
+            ),
         )
 
-    return Trajectory("helix", period, f, "helix, 3 turns of r = 0.06 m, Z +-0.02 m, theta +-0.5 rad")
+    return Trajectory(
+        "helix", period, f, "helix, 3 turns of r = 0.06 m, Z +-0.02 m, theta +-0.5 rad"
+    )
 
 
 def pick_and_place(
     span: float = 0.100, lift: float = 0.060, theta_turn: float = 0.6, period: float = 4.0
 ) -> Trajectory:
-    """Pick at X = -span, place at X = +span and back: lift mid-way, turn theta by ``theta_turn``."""
+    """Pick at X = -span, place at X = +span and back, lifting mid-way and turning theta."""
     w = 2.0 * math.pi / period
     z_low = -0.540
 
@@ -118,8 +125,9 @@ def pick_and_place(
         return (
             _stack(-span * c, zero, z_low + lift * (1 - c2) / 2, theta_turn * (1 - c) / 2, like=t),
             _stack(span * w * s, zero, lift * w * s2, theta_turn * w * s / 2, like=t),
-            _stack(span * w * w * c, zero, 2 * lift * w * w * c2, theta_turn * w * w * c / 2,
-                   like=t),
+            _stack(
+                span * w * w * c, zero, 2 * lift * w * w * c2, theta_turn * w * w * c / 2, like=t
+            ),
         )
 
     return Trajectory(
@@ -146,7 +154,7 @@ def from_callable(func: Callable[[float], Any], name: str = "custom", period: fl
             raise ValueError(
                 f"trajectory {name!r} must return (x, y, z, theta), got shape {out.shape[1:]}"
             )
-        return out.reshape(np.shape(t) + (4,))
+        return out.reshape((*np.shape(t), 4))
 
     def f(t: np.ndarray) -> Derivatives:
         if exact is not None:
@@ -215,7 +223,7 @@ def joint_reference(
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-    n = int(round(duration / dt))
+    n = round(duration / dt)
     t = np.arange(n + 1) * dt
     x, xd, xdd = trajectory.sample(t)
     q = kinematics.inverse(desc, x, t)

@@ -43,8 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     for scenario in [t.scenario for t in tasks if t.label == rows[0][0]]:
         agg = bench.aggregate(results, scenario)
         table[scenario] = {
-            label: {"tracking": float(np.mean(r.tracking)), "sync": float(np.mean(r.sync)),
-                    "terminated": bool(r.terminated)}
+            label: {
+                "tracking": float(np.mean(r.tracking)),
+                "sync": float(np.mean(r.sync)),
+                "terminated": bool(r.terminated),
+            }
             for label, r in agg.items()
         }
     if args.json:
@@ -55,14 +58,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mean tracking / mean sync RMSE (deg), disturbance {args.disturbance}, seed 0")
     print(f"{'scenario':26s}" + "".join(f"{lab:>18s}" for lab in labels) + "   sync advantage")
     for scenario, cells in table.items():
-        line = "".join(f"{cells[lab]['tracking']:>9.4f} / {cells[lab]['sync']:.4f}"
-                       for lab in labels)
-        ok = (cells["SPID"]["sync"] < cells["PID"]["sync"]
-              and cells["SSMC"]["sync"] < cells["SMC"]["sync"])
-        track_ok = (cells["SPID"]["tracking"] <= cells["PID"]["tracking"]
-                    and cells["SSMC"]["tracking"] <= cells["SMC"]["tracking"])
-        print(f"{scenario:26s}{line}   sync {'yes' if ok else 'NO'}, tracking "
-              f"{'yes' if track_ok else 'no'}")
+        line = "".join(
+            f"{cells[lab]['tracking']:>9.4f} / {cells[lab]['sync']:.4f}" for lab in labels
+        )
+        ok = (
+            cells["SPID"]["sync"] < cells["PID"]["sync"]
+            and cells["SSMC"]["sync"] < cells["SMC"]["sync"]
+        )
+        track_ok = (
+            cells["SPID"]["tracking"] <= cells["PID"]["tracking"]
+            and cells["SSMC"]["tracking"] <= cells["SMC"]["tracking"]
+        )
+        print(
+            f"{scenario:26s}{line}   sync {'yes' if ok else 'NO'}, tracking "
+            f"{'yes' if track_ok else 'no'}"
+        )
     return 0
 
 

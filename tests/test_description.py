@@ -107,8 +107,9 @@ def test_lower_arm_too_short_names_the_field(tmp_path):
 def test_arms_too_short_to_span_the_radius_gap_name_the_field(tmp_path):
     # R - r + s/2 = 0.15 m; L1 + L2 = 0.1 m cannot reach at all
     path = variant(tmp_path, "upper_arm_length", "0.05", "step1.toml")
-    text = re.sub(r"^lower_arm_length\s*=.*$", "lower_arm_length = 0.05", path.read_text(),
-                  flags=re.MULTILINE)
+    text = re.sub(
+        r"^lower_arm_length\s*=.*$", "lower_arm_length = 0.05", path.read_text(), flags=re.MULTILINE
+    )
     path.write_text(text)
     message = load_error(path)
     assert "geometry.lower_arm_length" in message

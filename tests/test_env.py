@@ -46,7 +46,7 @@ def assert_unchanged(before, after) -> None:
     assert after[3] == before[3]
 
 
-# ---- registration and the API checkers ---------------------------------------------------------
+# ---- registration and the API checkers -------------------------------------------------------
 
 
 def test_gym_make_works_in_a_fresh_interpreter(tmp_path):
@@ -98,7 +98,7 @@ def test_stable_baselines3_check_env_passes_with_zero_warnings():
         env.close()
 
 
-# ---- bad inputs -----------------------------------------------------------------------------------
+# ---- bad inputs ------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -192,7 +192,7 @@ def test_close_twice_is_a_no_op():
         e.step(np.zeros(4))
 
 
-# ---- determinism and observations -----------------------------------------------------------------
+# ---- determinism and observations ------------------------------------------------------------
 
 
 def rollout(env: gym.Env, seed: int, steps: int) -> np.ndarray:
@@ -225,10 +225,10 @@ def test_same_seed_gives_bit_identical_observations_with_the_paper_rig():
 def test_observations_are_float32_finite_inside_the_space_and_unshared():
     e = gym.make("delta4_env:Delta4Track-v0", duration=0.3)
     try:
-        obs, info = e.reset(seed=1)
+        obs, _ = e.reset(seed=1)
         seen = [obs]
         for _ in range(300):
-            obs, _, terminated, truncated, info = e.step(pd_action(obs))
+            obs, _, terminated, truncated, _ = e.step(pd_action(obs))
             seen.append(obs)
         assert truncated and not terminated
         for o in seen:
@@ -262,7 +262,7 @@ def test_observation_layout_matches_the_reference(env):
         assert info["t"] == pytest.approx(k * 1e-3)
 
 
-# ---- episode ends ---------------------------------------------------------------------------------
+# ---- episode ends ----------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("push", [1.0, -1.0], ids=["down", "up"])
@@ -271,7 +271,7 @@ def test_terminated_with_a_reason_when_a_joint_limit_is_hit(push):
     try:
         e.reset(seed=0)
         for _ in range(500):
-            obs, reward, terminated, truncated, info = e.step(np.full(4, push))
+            _, reward, terminated, truncated, info = e.step(np.full(4, push))
             if terminated or truncated:
                 break
         assert terminated and not truncated
@@ -308,7 +308,7 @@ def test_truncated_at_the_end_of_the_trajectory():
         e.close()
 
 
-# ---- reward -----------------------------------------------------------------------------------------
+# ---- reward ----------------------------------------------------------------------------------
 
 
 def test_reward_terms_in_info_sum_to_the_reward():
@@ -337,7 +337,7 @@ def test_bad_reward_weights_are_refused():
         Delta4TrackEnv(**SHORT, reward_weights={"tracking": -1.0})
 
 
-# ---- actuator faults --------------------------------------------------------------------------------
+# ---- actuator faults -------------------------------------------------------------------------
 
 
 def test_actuator_fault_halves_joint_2_from_its_start_time():
@@ -370,7 +370,7 @@ def test_bad_fault_specs_raise(spec):
         Delta4TrackEnv(**SHORT, fault=spec)
 
 
-# ---- construction errors ------------------------------------------------------------------------
+# ---- construction errors ---------------------------------------------------------------------
 
 
 def test_unknown_disturbance_preset_is_named():
@@ -399,7 +399,7 @@ def test_other_bad_constructor_arguments_are_refused():
         Delta4TrackEnv(duration=-1.0, disturbance="none")
 
 
-# ---- rendering ------------------------------------------------------------------------------------
+# ---- rendering -------------------------------------------------------------------------------
 
 
 def test_rgb_array_render_shows_the_robot_and_the_red_reference_path():

@@ -227,9 +227,7 @@ def test_joint_rates_with_theta_motion_agree_with_differences():
     h = 1e-4
     np.testing.assert_allclose(dq, (qt(t + h) - qt(t - h)) / (2 * h), rtol=0, atol=1e-7)
     h2 = 1e-3
-    np.testing.assert_allclose(
-        ddq, (qt(t + h2) - 2 * q + qt(t - h2)) / h2**2, rtol=0, atol=1e-5
-    )
+    np.testing.assert_allclose(ddq, (qt(t + h2) - 2 * q + qt(t - h2)) / h2**2, rtol=0, atol=1e-5)
 
 
 def test_elbow_points_sit_at_l1_from_the_motor_axis_and_rods_at_l2():

@@ -186,7 +186,8 @@ def test_d_constraint_pivots_are_the_rod_ends_and_platform_points(backend):
         info = bc.getConstraintInfo(cid)
         parent_link, child_link, pivot_parent, pivot_child = info[1], info[3], info[6], info[7]
         assert parent_link == backend.rod_ids[k]
-        com_pos, com_orn = bc.getLinkState(backend.robot, parent_link, computeForwardKinematics=1)[:2]
+        link_state = bc.getLinkState(backend.robot, parent_link, computeForwardKinematics=1)
+        com_pos, com_orn = link_state[:2]
         rod_end = np.asarray(com_pos) + quat_matrix(com_orn) @ np.asarray(pivot_parent)
         if child_link == -1:
             pos, orn = half_a_pos, half_a_orn
@@ -265,9 +266,7 @@ def test_f_constraint_max_force_is_1e5(backend):
 
 def test_g_two_descriptions_in_one_process_give_two_models():
     longer = DESC.with_changes(upper_arm_length=DESC.upper_arm_length + 0.01)
-    backends = [
-        PyBulletBackend(disturbances.make_plant(d, "none")) for d in (DESC, longer, DESC)
-    ]
+    backends = [PyBulletBackend(disturbances.make_plant(d, "none")) for d in (DESC, longer, DESC)]
     try:
         elbows = []
         for be, desc in zip(backends, (DESC, longer, DESC), strict=True):
@@ -282,7 +281,8 @@ def test_g_two_descriptions_in_one_process_give_two_models():
             # link frames come back in single precision (~4e-8 m): 1e-6 against a 1 cm change
             np.testing.assert_allclose(measured, expected, atol=1e-6)
             np.testing.assert_allclose(
-                np.linalg.norm(measured - desc.base_points, axis=1), desc.upper_arm_length,
+                np.linalg.norm(measured - desc.base_points, axis=1),
+                desc.upper_arm_length,
                 atol=1e-6,
             )
             assert be.closure_error_from_links() < 1e-6
@@ -316,8 +316,9 @@ def test_g_reloading_in_one_client_gets_the_new_description(backend):
 
 
 def test_h_fast_closure_error_agrees_with_recomputed_link_frames():
-    env = Delta4TrackEnv(trajectory=trajectories.circle(period=2.0), duration=0.3,
-                         disturbance="none")
+    env = Delta4TrackEnv(
+        trajectory=trajectories.circle(period=2.0), duration=0.3, disturbance="none"
+    )
     try:
         obs, _ = env.reset(seed=0)
         be = env.unwrapped.backend
@@ -439,8 +440,10 @@ def circle_closure(trajectory, duration: float) -> tuple[float, float, int]:
 
 def test_j_closure_error_over_the_paper_circle():
     worst, worst_e, steps = circle_closure("circle", 10.0)
-    print(f"\npaper circle 10 s: max closure error {worst * 1e3:.5f} mm, "
-          f"max tracking error {math.degrees(worst_e):.3f} deg over {steps} steps")
+    print(
+        f"\npaper circle 10 s: max closure error {worst * 1e3:.5f} mm, "
+        f"max tracking error {math.degrees(worst_e):.3f} deg over {steps} steps"
+    )
     assert steps == 10000
     assert worst < 0.05e-3
     assert math.degrees(worst_e) < 1.0  # the PD tracks: the test really follows the circle
@@ -448,8 +451,10 @@ def test_j_closure_error_over_the_paper_circle():
 
 def test_j_closure_error_over_the_circle_5x_faster():
     worst, worst_e, steps = circle_closure(trajectories.circle(period=2.0), 2.0)
-    print(f"\ncircle 5x (2 s): max closure error {worst * 1e3:.5f} mm, "
-          f"max tracking error {math.degrees(worst_e):.3f} deg over {steps} steps")
+    print(
+        f"\ncircle 5x (2 s): max closure error {worst * 1e3:.5f} mm, "
+        f"max tracking error {math.degrees(worst_e):.3f} deg over {steps} steps"
+    )
     assert steps == 2000
     assert worst < 0.5e-3
     assert math.degrees(worst_e) < 2.0

@@ -18,7 +18,7 @@ DQ_ZERO = np.zeros(4)
 def test_flags_are_distinct_bits():
     flags = [FLAG_TORQUE, FLAG_POSITION, FLAG_VELOCITY]
     assert all(f > 0 and f & (f - 1) == 0 for f in flags)  # powers of two
-    assert FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY == sum(flags)
+    assert sum(flags) == FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY
 
 
 def test_from_description_derives_the_limits():

@@ -68,7 +68,7 @@ def test_joint_reference_matches_the_ik_and_its_derivatives():
     ref = trajectories.joint_reference(DESC, traj, 0.5, 1e-3)
     assert ref.steps == 500 and ref.t[-1] == pytest.approx(0.5)
     np.testing.assert_allclose(ref.t, np.arange(501) * 1e-3)
-    x, xd, xdd = traj.sample(ref.t)
+    x, _, _ = traj.sample(ref.t)
     np.testing.assert_array_equal(ref.x, x)
     np.testing.assert_array_equal(ref.q, kinematics.inverse(DESC, x))
     h = 1e-4

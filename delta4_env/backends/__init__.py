@@ -19,7 +19,7 @@ def make_backend(
     substeps: int = 1,
     **options: object,
 ) -> Backend:
-    """Create the backend named by ``spec``; unknown names raise ValueError listing the valid ones."""
+    """The backend named by ``spec``; an unknown name raises ValueError listing the valid ones."""
     if not isinstance(spec, str):
         raise ValueError(f"backend must be a name, got {spec!r}")
     if spec == "pybullet":

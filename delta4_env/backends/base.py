@@ -89,7 +89,7 @@ class Backend(abc.ABC):
 
     @abc.abstractmethod
     def reset(self, q: np.ndarray, dq: np.ndarray, pose: np.ndarray) -> None:
-        """Place the robot at joint state (q, dq) whose platform pose is ``pose`` (x, y, z, theta)."""
+        """Place the robot at joint state (q, dq) with platform pose ``pose`` (x, y, z, theta)."""
 
     @abc.abstractmethod
     def step(self, tau: np.ndarray) -> None:

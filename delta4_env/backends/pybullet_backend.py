@@ -30,6 +30,8 @@ with quiet_stdout():  # PyBullet prints its build banner on stdout at import
     import pybullet
     from pybullet_utils.bullet_client import BulletClient
 
+import itertools
+
 from delta4_env.backends._closure import closure_gap
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.backends.urdf import ROD_SIDES, platform_urdf, robot_urdf, rod_link_name
@@ -79,7 +81,7 @@ class PyBulletBackend(Backend):
         if not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         self.plant = plant
-        self.description = desc = plant.description
+        self.description = plant.description
         self.substeps = substeps
         self.physics_dt = self.control_dt / substeps
         mode = pybullet.GUI if gui else pybullet.DIRECT
@@ -89,7 +91,8 @@ class PyBulletBackend(Backend):
             with quiet_stdout():
                 self._client: BulletClient | None = BulletClient(connection_mode=mode)
         except pybullet.error as exc:
-            raise BackendError(f"cannot open a PyBullet {'GUI' if gui else 'DIRECT'} client: {exc}")
+            kind = "GUI" if gui else "DIRECT"
+            raise BackendError(f"cannot open a PyBullet {kind} client: {exc}") from None
         self._gui = gui
         bc = self._client
         bc.setGravity(0.0, 0.0, GRAVITY)
@@ -170,7 +173,8 @@ class PyBulletBackend(Backend):
     def _index_joints(self) -> None:
         bc = self._client
         names = {
-            bc.getJointInfo(self.robot, j)[1].decode(): j for j in range(bc.getNumJoints(self.robot))
+            bc.getJointInfo(self.robot, j)[1].decode(): j
+            for j in range(bc.getNumJoints(self.robot))
         }
         self.motor_ids = [names[f"q{i + 1}"] for i in range(4)]
         # a link's index equals its parent joint's index
@@ -279,11 +283,14 @@ class PyBulletBackend(Backend):
         d = self.description
         elbows = kinematics.elbow_points(d, q)
         targets = kinematics.platform_points(d, pose)
-        elbow_vel = d.upper_arm_length * (
-            -np.sin(q)[:, None] * d.radial - np.cos(q)[:, None] * np.array([0.0, 0.0, 1.0])
-        ) * dq[:, None]
-        target_vel = x_dot[:3] + np.outer(0.5 * d.theta_lever * np.asarray(d.half_sign) * x_dot[3],
-                                          [0.0, 1.0, 0.0])
+        elbow_vel = (
+            d.upper_arm_length
+            * (-np.sin(q)[:, None] * d.radial - np.cos(q)[:, None] * np.array([0.0, 0.0, 1.0]))
+            * dq[:, None]
+        )
+        target_vel = x_dot[:3] + np.outer(
+            0.5 * d.theta_lever * np.asarray(d.half_sign) * x_dot[3], [0.0, 1.0, 0.0]
+        )
         for i in range(4):
             arm_rot = _rot_z(d.arm_azimuths[i]) @ _rot_y(q[i])
             arm_omega = dq[i] * d.tangent[i]
@@ -314,7 +321,9 @@ class PyBulletBackend(Backend):
         for sub in range(self.substeps):
             if sub and friction:
                 self._read_state()
-            self._c_torque(forces=tau - self.plant.friction_torque(self._q, self._dq) if friction else tau)
+            self._c_torque(
+                forces=tau - self.plant.friction_torque(self._q, self._dq) if friction else tau
+            )
             force = ext.at(self._time)
             if force is not None:
                 bc = self._client
@@ -333,9 +342,24 @@ class PyBulletBackend(Backend):
         """Arm angles/velocities and rod quaternions, all current, in one PyBullet call."""
         s = self._c_states()
         flat = np.array(
-            [s[0][0][0], s[1][0][0], s[2][0][0], s[3][0][0],
-             s[0][1][0], s[1][1][0], s[2][1][0], s[3][1][0],
-             *s[4][0], *s[5][0], *s[6][0], *s[7][0], *s[8][0], *s[9][0], *s[10][0], *s[11][0]]
+            [
+                s[0][0][0],
+                s[1][0][0],
+                s[2][0][0],
+                s[3][0][0],
+                s[0][1][0],
+                s[1][1][0],
+                s[2][1][0],
+                s[3][1][0],
+                *s[4][0],
+                *s[5][0],
+                *s[6][0],
+                *s[7][0],
+                *s[8][0],
+                *s[9][0],
+                *s[10][0],
+                *s[11][0],
+            ]
         )  # one conversion (2 us) instead of three
         self._q = flat[0:4]
         self._dq = flat[4:8]
@@ -379,7 +403,11 @@ class PyBulletBackend(Backend):
         """
         pos, orn = self._c_base()
         return closure_gap(
-            self._q, self._rod_quats, np.array(pos), np.array(orn), self._c_slide()[0],
+            self._q,
+            self._rod_quats,
+            np.array(pos),
+            np.array(orn),
+            self._c_slide()[0],
             *self._gap_args,
         )
 
@@ -432,7 +460,7 @@ class PyBulletBackend(Backend):
             raise BackendError("render_mode 'human' needs a GUI PyBullet client")
         if path_points is not None:
             pts = np.asarray(path_points)[:, :3]
-            for a, b in zip(pts[:-1], pts[1:], strict=True):
+            for a, b in itertools.pairwise(pts):
                 bc.addUserDebugLine(a.tolist(), b.tolist(), [1, 0, 0], 2.0)
 
     def _require(self) -> BulletClient:

@@ -32,19 +32,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("benchmark", help="re-run the paper's experiment: Tables 2 and 3")
     p.add_argument("--out", default="results", help="output directory (default %(default)s/)")
     p.add_argument("--seeds", type=int, default=3, help="seeds per controller (default 3)")
-    p.add_argument("--disturbance", default=dist_mod.DEFAULT_PRESET,
-                   help="disturbance preset (default %(default)s)")
-    p.add_argument("--fault", default=bench.DEFAULT_FAULT,
-                   help="robustness: actuator fault J:SCALE@T (default %(default)s; 'none' skips)")
-    p.add_argument("--payload", type=float, default=bench.DEFAULT_PAYLOAD,
-                   help="robustness: payload added, kg (default %(default)s; 0 skips)")
+    p.add_argument(
+        "--disturbance",
+        default=dist_mod.DEFAULT_PRESET,
+        help="disturbance preset (default %(default)s)",
+    )
+    p.add_argument(
+        "--fault",
+        default=bench.DEFAULT_FAULT,
+        help="robustness: actuator fault J:SCALE@T (default %(default)s; 'none' skips)",
+    )
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=bench.DEFAULT_PAYLOAD,
+        help="robustness: payload added, kg (default %(default)s; 0 skips)",
+    )
     from delta4_env.cli.common import add_description_argument
 
     add_description_argument(p)
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--no-extras", action="store_true",
-                   help="only the paper's four controllers (no SSMC+RL / CTC rows)")
+    p.add_argument(
+        "--no-extras",
+        action="store_true",
+        help="only the paper's four controllers (no SSMC+RL / CTC rows)",
+    )
     p.set_defaults(run=run)
 
 
@@ -114,7 +127,9 @@ def magnitudes(rows, paper) -> dict[str, dict[str, float]]:
     for label in paper:
         if label in rows:
             out[label] = {
-                "tracking": float(np.mean(rows[label].tracking) / np.mean(paper[label]["tracking_rmse"])),
+                "tracking": float(
+                    np.mean(rows[label].tracking) / np.mean(paper[label]["tracking_rmse"])
+                ),
                 "sync": float(np.mean(rows[label].sync) / np.mean(paper[label]["sync_rmse"])),
             }
     return out
@@ -139,8 +154,14 @@ def run(args: argparse.Namespace) -> int:
         from delta4_env import description as description_mod
 
         description_mod.load(args.description)  # refuse a bad file before starting workers
-    tasks = bench.plan(controllers, args.seeds, args.disturbance, fault, args.payload or None,
-                       description=args.description)
+    tasks = bench.plan(
+        controllers,
+        args.seeds,
+        args.disturbance,
+        fault,
+        args.payload or None,
+        description=args.description,
+    )
     bar, tick = _progress(len(tasks))
     try:
         results = bench.execute(tasks, args.workers, tick)
@@ -148,20 +169,35 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
     paper = tables()
     rows = bench.aggregate(results, "paper")
-    print(f"delta4 benchmark: {', '.join(rows)} on the paper circle (eq 36), "
-          f"disturbance '{args.disturbance}', {args.seeds} seed(s)")
-    _print_table("Table 2 - RMSE of tracking errors (deg)", ("Joint 1", "Joint 2", "Joint 3",
-                 "Joint 4"), rows, paper, "tracking")
-    _print_table("Table 3 - RMSE of synchronization errors (deg)",
-                 tuple(f"Joint {p}" for p in PAIRS), rows, paper, "sync")
+    print(
+        f"delta4 benchmark: {', '.join(rows)} on the paper circle (eq 36), "
+        f"disturbance '{args.disturbance}', {args.seeds} seed(s)"
+    )
+    _print_table(
+        "Table 2 - RMSE of tracking errors (deg)",
+        ("Joint 1", "Joint 2", "Joint 3", "Joint 4"),
+        rows,
+        paper,
+        "tracking",
+    )
+    _print_table(
+        "Table 3 - RMSE of synchronization errors (deg)",
+        tuple(f"Joint {p}" for p in PAIRS),
+        rows,
+        paper,
+        "sync",
+    )
     robustness = {}
     for scenario in bench.order_label(results):
         if scenario == "paper":
             continue
         srows = bench.aggregate(results, scenario)
         robustness[scenario] = {
-            label: {"tracking_rmse_deg": r.tracking.tolist(), "sync_rmse_deg": r.sync.tolist(),
-                    "terminated": bool(r.terminated)}
+            label: {
+                "tracking_rmse_deg": r.tracking.tolist(),
+                "sync_rmse_deg": r.sync.tolist(),
+                "terminated": bool(r.terminated),
+            }
             for label, r in srows.items()
         }
     if robustness:
@@ -171,7 +207,8 @@ def run(args: argparse.Namespace) -> int:
         for scenario, srows in robustness.items():
             cells = "".join(
                 f"{np.mean(srows[lab]['tracking_rmse_deg']):>9.4f} / "
-                f"{np.mean(srows[lab]['sync_rmse_deg']):.4f}{'!' if srows[lab]['terminated'] else ' '}"
+                f"{np.mean(srows[lab]['sync_rmse_deg']):.4f}"
+                + ("!" if srows[lab]["terminated"] else " ")
                 for lab in labels
             )
             print(f"{scenario:22s}{cells}")
@@ -181,8 +218,10 @@ def run(args: argparse.Namespace) -> int:
         print("\nPaper findings reproduced:")
         for name, ok in checks.items():
             print(f"  [{'x' if ok else ' '}] {name}")
-        print("  sim/paper mean RMSE: " + ", ".join(
-            f"{k} {v['tracking']:.2f} / {v['sync']:.2f}" for k, v in ratios.items()))
+        print(
+            "  sim/paper mean RMSE: "
+            + ", ".join(f"{k} {v['tracking']:.2f} / {v['sync']:.2f}" for k, v in ratios.items())
+        )
     wall = time.perf_counter() - start
     closures = [r.max_closure_mm for r in rows.values() if r.max_closure_mm is not None]
     doc = {
@@ -210,12 +249,30 @@ def run(args: argparse.Namespace) -> int:
     (out / "results.json").write_text(json.dumps(doc, indent=2) + "\n")
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["scenario", "controller", "metric", "j1", "j2", "j3", "j4", "std1", "std2",
-                    "std3", "std4", "paper1", "paper2", "paper3", "paper4"])
+        w.writerow(
+            [
+                "scenario",
+                "controller",
+                "metric",
+                "j1",
+                "j2",
+                "j3",
+                "j4",
+                "std1",
+                "std2",
+                "std3",
+                "std4",
+                "paper1",
+                "paper2",
+                "paper3",
+                "paper4",
+            ]
+        )
         for label, r in rows.items():
-            for metric, mean, std, key in (("tracking_rmse_deg", r.tracking, r.tracking_std,
-                                            "tracking_rmse"),
-                                           ("sync_rmse_deg", r.sync, r.sync_std, "sync_rmse")):
+            for metric, mean, std, key in (
+                ("tracking_rmse_deg", r.tracking, r.tracking_std, "tracking_rmse"),
+                ("sync_rmse_deg", r.sync, r.sync_std, "sync_rmse"),
+            ):
                 ref = paper.get(label, {}).get(key, [""] * 4)
                 w.writerow(["paper-circle", label, metric, *mean, *std, *ref])
         for scenario, srows in robustness.items():

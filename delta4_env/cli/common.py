@@ -20,15 +20,20 @@ def add_env_arguments(parser: argparse.ArgumentParser, trajectory: bool = True) 
             "callable f(t) -> (x, y, z, theta) in m and rad importable from PYTHONPATH",
         )
         parser.add_argument(
-            "--duration", type=float, default=None,
+            "--duration",
+            type=float,
+            default=None,
             help="seconds (default: one period of the trajectory, 10 s for the circle)",
         )
     parser.add_argument(
-        "--disturbance", default=dist_mod.DEFAULT_PRESET,
+        "--disturbance",
+        default=dist_mod.DEFAULT_PRESET,
         help=f"disturbance preset: {', '.join(dist_mod.PRESETS)} (default %(default)s)",
     )
     parser.add_argument(
-        "--fault", default=None, metavar="J:SCALE@T",
+        "--fault",
+        default=None,
+        metavar="J:SCALE@T",
         help="actuator fault: joint J (1-4) delivers SCALE x its command from T s, e.g. 2:0.5@2",
     )
     parser.add_argument(
@@ -40,7 +45,9 @@ def add_env_arguments(parser: argparse.ArgumentParser, trajectory: bool = True) 
 
 def add_description_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--description", default=None, metavar="TOML",
+        "--description",
+        default=None,
+        metavar="TOML",
         help="robot description file (default: the shipped delta4_env/data/robot.toml)",
     )
 

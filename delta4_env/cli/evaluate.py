@@ -22,7 +22,8 @@ PAIRS = ("1&2", "2&3", "3&4", "4&1")
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score one controller on one trajectory (eq 37 RMSE)")
     p.add_argument(
-        "--controller", default="ssmc",
+        "--controller",
+        default="ssmc",
         help="pid, spid, smc, ssmc (default), or a registered name such as residual[:PATH]",
     )
     add_env_arguments(p)
@@ -60,13 +61,19 @@ def run(args: argparse.Namespace) -> int:
         json.dump(record, sys.stdout)
         sys.stdout.write("\n")
         return 0
-    print(f"{args.controller} on {record['trajectory']} ({args.backend}, {args.disturbance}"
-          f"{', fault ' + args.fault if args.fault else ''}): {result.steps} steps, "
-          f"{result.duration_s:g} s simulated in {result.wall_s:.2f} s")
-    print("tracking RMSE (deg)   " + "  ".join(
-        f"J{j + 1} {v:.4f}" for j, v in enumerate(result.tracking_rmse_deg)))
-    print("sync RMSE (deg)       " + "  ".join(
-        f"{p} {v:.4f}" for p, v in zip(PAIRS, result.sync_rmse_deg, strict=True)))
+    print(
+        f"{args.controller} on {record['trajectory']} ({args.backend}, {args.disturbance}"
+        f"{', fault ' + args.fault if args.fault else ''}): {result.steps} steps, "
+        f"{result.duration_s:g} s simulated in {result.wall_s:.2f} s"
+    )
+    print(
+        "tracking RMSE (deg)   "
+        + "  ".join(f"J{j + 1} {v:.4f}" for j, v in enumerate(result.tracking_rmse_deg))
+    )
+    print(
+        "sync RMSE (deg)       "
+        + "  ".join(f"{p} {v:.4f}" for p, v in zip(PAIRS, result.sync_rmse_deg, strict=True))
+    )
     closure = result.max_closure_error_mm
     print(f"max loop-closure error: {'n/a' if closure is None else f'{closure:.4f} mm'}")
     if result.terminated:

@@ -81,7 +81,9 @@ def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) ->
 
         return gym.make("delta4_env:Delta4Track-v0", backend=backend, disturbance=disturbance)
 
-    vec = gym.vector.AsyncVectorEnv([make] * n_envs, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    vec = gym.vector.AsyncVectorEnv(
+        [make] * n_envs, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+    )
     policy = JointPD()
     try:
         obs, _ = vec.reset(seed=0)
@@ -95,8 +97,9 @@ def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) ->
         vec.close()
 
 
-def measure(backend: str = DEFAULT_BACKEND, steps: int = 5000, disturbance: str = "paper-rig"
-            ) -> dict[str, object]:
+def measure(
+    backend: str = DEFAULT_BACKEND, steps: int = 5000, disturbance: str = "paper-rig"
+) -> dict[str, object]:
     """All figures of ``delta4 perf`` as a dict (the JSON contract)."""
     from delta4_env.env import Delta4TrackEnv
 
@@ -140,7 +143,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"backend {result['backend']} at {result['control_hz']:g} Hz ({args.disturbance})")
     print(f"  raw physics      {result['raw_physics_steps_per_s']:>12,.0f} steps/s")
-    print(f"  env + PD         {result['env_steps_per_s']:>12,.0f} steps/s "
-          f"({result['env_to_raw_ratio']:.2f} x raw, {result['real_time_factor']:.2f} x real time)")
+    print(
+        f"  env + PD         {result['env_steps_per_s']:>12,.0f} steps/s "
+        f"({result['env_to_raw_ratio']:.2f} x raw, {result['real_time_factor']:.2f} x real time)"
+    )
     print(f"  vector ({result['vector_envs']})     {result['vector_steps_per_s']:>12,.0f} steps/s")
     return 0
