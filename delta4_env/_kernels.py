@@ -37,7 +37,8 @@ def limit_command(
     """Safety layer: saturate |tau|, drop torque pushing past a soft limit or above vmax.
 
     Returns (safe torque, flags) with flags FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY, or
-    flags = STATUS_NONFINITE (and zero torque) if any command is not finite.
+    flags = STATUS_NONFINITE (and zero torque) if any command is not finite. A non-finite
+    measured q or dq gives zero torque with FLAG_POSITION | FLAG_VELOCITY.
     Positive torque increases q.
     """
     out = np.zeros(4)
@@ -45,6 +46,9 @@ def limit_command(
     for j in range(4):
         if not np.isfinite(tau[j]):
             return np.zeros(4), STATUS_NONFINITE
+    for j in range(4):
+        if not (np.isfinite(q[j]) and np.isfinite(dq[j])):  # no trustworthy state: no torque
+            return np.zeros(4), FLAG_POSITION | FLAG_VELOCITY
     for j in range(4):
         t = tau[j]
         if t > torque_limit:
@@ -188,3 +192,55 @@ def joint_loss_torque(
             t += ripple_amplitude[j] * np.sin(ripple_periods * q[j] + ripple_phase[j])
         out[j] = t
     return out
+
+
+@njit(cache=True)
+def command(
+    action: np.ndarray,
+    peak: float,
+    fault_joint: int,
+    fault_scale: float,
+    q_meas: np.ndarray,
+    dq_meas: np.ndarray,
+    torque_limit: float,
+    lower: float,
+    upper: float,
+    vmax: float,
+) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`action_to_torque` then :func:`limit_command`, in one call of the step."""
+    clipped, tau, status = action_to_torque(action, peak, fault_joint, fault_scale)
+    if status == STATUS_NONFINITE:
+        return clipped, tau, status, 0
+    safe, flags = limit_command(tau, q_meas, dq_meas, torque_limit, lower, upper, vmax)
+    return clipped, safe, status, flags
+
+
+@njit(cache=True)
+def sense(
+    q: np.ndarray,
+    dq: np.ndarray,
+    q_noise: np.ndarray,
+    dq_noise: np.ndarray,
+    resolution: float,
+    q_prev: np.ndarray,
+    diff_dt: float,
+    ref_row: np.ndarray,
+    obs_low: np.ndarray,
+    obs_high: np.ndarray,
+    closure: float,
+    max_closure: float,
+    lower: float,
+    upper: float,
+    clipped: np.ndarray,
+):
+    """:func:`measure`, :func:`observe` and :func:`termination` in one call, plus |a|^2.
+
+    Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2, q_meas, dq_meas, term_code, term_joint).
+    """
+    qm, dqm = measure(q, dq, q_noise, dq_noise, resolution, q_prev, diff_dt)
+    obs, e, eps, e2, eps2 = observe(q, qm, dqm, ref_row, obs_low, obs_high)
+    code, joint = termination(q, dq, closure, max_closure, lower, upper)
+    a2 = 0.0
+    for j in range(4):
+        a2 += clipped[j] * clipped[j]
+    return obs, e, eps, e2, eps2, a2, qm, dqm, code, joint

@@ -140,7 +140,12 @@ def from_dict(data: dict[str, Any]) -> RobotDescription:
     geo = data["geometry"]
     half_a = geo.get("half_a_arms")
     half_b = geo.get("half_b_arms")
-    if sorted(list(half_a or []) + list(half_b or [])) != [1, 2, 3, 4]:
+    for key, value in (("half_a_arms", half_a), ("half_b_arms", half_b)):
+        if not isinstance(value, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise DescriptionError(f"geometry.{key} must be a list of arm numbers, got {value!r}")
+    if sorted(half_a + half_b) != [1, 2, 3, 4]:
         raise DescriptionError(
             "geometry.half_a_arms and geometry.half_b_arms must split arms 1..4 between them, "
             f"got {half_a!r} and {half_b!r}"
@@ -227,6 +232,8 @@ def load(path: str | Path | None = None) -> RobotDescription:
             text = Path(path).read_text()
     except OSError as exc:
         raise DescriptionError(f"cannot read robot description {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise DescriptionError(f"robot description {path} is not UTF-8 text") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

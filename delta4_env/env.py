@@ -31,14 +31,12 @@ from delta4_env._kernels import (
     TERM_CLOSURE,
     TERM_NONE,
     TERM_NONFINITE,
-    action_to_torque,
-    limit_command,
-    measure,
-    observe,
-    termination,
+    command,
+    sense,
 )
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
 from delta4_env.description import RobotDescription
+from delta4_env.errors import PhysicsError
 from delta4_env.safety import SafetyLimits
 from delta4_env.trajectories import JointReference, Trajectory, joint_reference, resolve
 
@@ -133,6 +131,18 @@ class Delta4TrackEnv(gym.Env):
         ref = self.reference
         self._ref_block = np.concatenate([ref.q, ref.dq, ref.ddq], axis=1)
         self._peak = self.description.peak_torque
+        self._steps = ref.steps
+        w = self.reward_weights
+        self._weights = (w.tracking * DEG2, w.sync * DEG2, w.effort)
+        fault = self.disturbances.fault
+        self._fault_joint = fault.joint if fault is not None else -1
+        self._fault_start = fault.start if fault is not None else math.inf
+        self._fault_scale = fault.scale if fault is not None else 1.0
+        s = self.safety
+        self._safety_args = (s.torque, s.lower, s.upper, s.velocity)
+        sensors = self._sensors
+        self._resolution = sensors.resolution
+        self._diff_dt = self.dt if sensors.velocity_from_difference else 0.0
         self._lower, self._upper = self.description.joint_lower, self.description.joint_upper
         self._path = ref.x[:: max(1, len(ref.x) // 200)]
         self._k = -1
@@ -193,11 +203,12 @@ class Delta4TrackEnv(gym.Env):
         self._k = 0
         self._t = 0.0
         self._ended = False
-        self._q_meas = ref.q[0]
         q, dq = self.backend.joint_state()
-        self._q_meas, self._dq_meas = self._measure(q, dq)
-        obs, e, eps, _, _ = observe(
-            q, self._q_meas, self._dq_meas, self._ref_block[0], self._obs_low, self._obs_high
+        q_noise, dq_noise = self._sensor_noise()
+        obs, e, eps, _, _, _, self._q_meas, self._dq_meas, _, _ = sense(
+            q, dq, q_noise, dq_noise, self._resolution, q, 0.0, self._ref_block[0],
+            self._obs_low, self._obs_high, 0.0, self._closure_limit, self._lower, self._upper,
+            self._zeros,
         )
         info = {
             "t": 0.0,
@@ -221,47 +232,37 @@ class Delta4TrackEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
-        fault = self.disturbances.fault
-        fault_joint = fault.joint if fault is not None and self._t >= fault.start else -1
-        clipped, tau, status = action_to_torque(
-            a, self._peak, fault_joint, fault.scale if fault is not None else 1.0
+        t = self._t
+        fault_joint = self._fault_joint if t >= self._fault_start else -1
+        clipped, tau, status, flags = command(
+            a, self._peak, fault_joint, self._fault_scale, self._q_meas, self._dq_meas,
+            *self._safety_args,
         )
         if status == STATUS_NONFINITE:
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        safety = self.safety
-        tau, flags = limit_command(
-            tau,
-            self._q_meas,
-            self._dq_meas,
-            safety.torque,
-            safety.lower,
-            safety.upper,
-            safety.velocity,
-        )
-        self.backend.step(tau)
+        backend = self.backend
+        try:
+            backend.step(tau)
+        except PhysicsError as exc:  # the analytic model reports a diverged robot this way
+            return self._broken(str(exc), tau)
         k = self._k = self._k + 1
-        self._t = k * self.dt
-        q, dq = self.backend.joint_state()
-        closure = self.backend.closure_error()
-        q_meas, dq_meas = self._measure(q, dq)
+        self._t = t = k * self.dt
+        q, dq = backend.joint_state()
+        closure = backend.closure_error()
+        q_noise, dq_noise = self._sensor_noise()
+        obs, e, eps, e2, eps2, a2, q_meas, dq_meas, code, joint = sense(
+            q, dq, q_noise, dq_noise, self._resolution, self._q_meas,
+            self._diff_dt, self._ref_block[k], self._obs_low, self._obs_high,
+            0.0 if closure is None else closure, self._closure_limit, self._lower, self._upper,
+            clipped,
+        )
         self._q_meas, self._dq_meas = q_meas, dq_meas
-        obs, e, eps, e2, eps2 = observe(
-            q, q_meas, dq_meas, self._ref_block[k], self._obs_low, self._obs_high
-        )
-        w = self.reward_weights
-        r_track = -w.tracking * DEG2 * e2
-        r_sync = -w.sync * DEG2 * eps2
-        r_effort = -w.effort * float(clipped @ clipped) if w.effort else 0.0
-        code, joint = termination(
-            q,
-            dq,
-            np.nan if closure is None else closure,
-            self._closure_limit,
-            self._lower,
-            self._upper,
-        )
+        w_track, w_sync, w_effort = self._weights
+        r_track = -w_track * e2
+        r_sync = -w_sync * eps2
+        r_effort = -w_effort * a2
         info: dict[str, Any] = {
-            "t": self._t,
+            "t": t,
             "tracking_error": e,
             "sync_error": eps,
             "closure_error_m": closure,
@@ -276,19 +277,29 @@ class Delta4TrackEnv(gym.Env):
         if terminated:
             info["termination_reason"] = self._reason(code, joint, q, closure)
             self._ended = True
-        truncated = not terminated and k >= self.reference.steps
+        truncated = not terminated and k >= self._steps
         reward = r_track + r_sync + r_effort
-        return obs, reward if np.isfinite(reward) else -1e6, terminated, truncated, info
+        return obs, reward if reward > -1e12 else -1e12, terminated, truncated, info
 
-    def _measure(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _sensor_noise(self) -> tuple[np.ndarray, np.ndarray]:
         sensors = self._sensors
-        if not sensors.active:
-            return q, dq
+        if not (sensors.angle_std or sensors.velocity_std):
+            return self._zeros, self._zeros
         rng = self.np_random
         q_noise = rng.normal(0.0, sensors.angle_std, 4) if sensors.angle_std else self._zeros
         dq_noise = rng.normal(0.0, sensors.velocity_std, 4) if sensors.velocity_std else self._zeros
-        diff_dt = self.dt if sensors.velocity_from_difference and self._k > 0 else 0.0
-        return measure(q, dq, q_noise, dq_noise, sensors.resolution, self._q_meas, diff_dt)
+        return q_noise, dq_noise
+
+    def _broken(self, reason: str, tau: np.ndarray):
+        """End the episode on a backend that reports a diverged simulation."""
+        self._ended = True
+        self._k += 1
+        self._t = self._k * self.dt
+        obs = np.clip(np.zeros(28, dtype=np.float32), self._obs_low, self._obs_high)
+        info = {"t": self._t, "termination_reason": reason, "torque": tau,
+                "tracking_error": np.full(4, np.nan), "sync_error": np.full(4, np.nan),
+                "closure_error_m": None}
+        return obs, -1e12, True, False, info
 
     def _reason(self, code: int, joint: int, q: np.ndarray, closure: float | None) -> str:
         if code == TERM_NONFINITE:

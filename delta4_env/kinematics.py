@@ -6,7 +6,8 @@ Every function accepts arrays with any leading batch shape: x (..., 4), q (..., 
 - Closure constraint, eq (1): |A_i(q_i) D_i(x)| = L2 for each arm i.
 - IK, eqs (2)-(3): E_i sin q_i + F_i cos q_i + G_i = 0, solved with t = tan(q/2) as
   q_i = 2 atan2(-E_i - sqrt(E_i^2 + F_i^2 - G_i^2), G_i - F_i). The paper prints "+G_i^2"
-  under the root, a typo (see the README); no real root iff G_i^2 > E_i^2 + F_i^2.
+  under the root, a typo (see the README); no real root iff G_i^2 > E_i^2 + F_i^2. The code
+  evaluates the same root as 2 atan2(G_i + F_i, -E_i + sqrt(...)), stable where G_i = F_i.
 - FK, eq (4): Newton-Raphson on the four closure equations, from a previous pose.
 - Exact joint velocities and accelerations from the differentiated closure equations.
 """
@@ -99,7 +100,10 @@ def inverse(desc: RobotDescription, x: np.ndarray, times: np.ndarray | None = No
             f"{_describe(x, times, tuple(bad))} is unreachable: |theta| exceeds the platform "
             f"slide limit {desc.slide_limit / desc.theta_lever:.3f} rad"
         )
-    q = 2.0 * np.arctan2(-E - np.sqrt(disc), G - F)
+    # eq (3) corrected, t = (-E - sqrt(disc)) / (G - F), written in its rationalized form
+    # t = (G + F) / (-E + sqrt(disc)): the same root, but no 0/0 where G = F (a surface inside
+    # the workspace, e.g. straight below the home pose at Z = -0.5197 m).
+    q = 2.0 * np.arctan2(G + F, -E + np.sqrt(disc))
     return np.mod(q + np.pi, 2.0 * np.pi) - np.pi  # wrap to [-pi, pi)
 
 

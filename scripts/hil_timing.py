@@ -28,7 +28,8 @@ from delta4_env.hardware.host import SerialBackend
 def start_emulator(args: argparse.Namespace) -> tuple[subprocess.Popen, str]:
     cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", "--backend", args.plant]
     cmd += ["--corrupt-frames", str(args.corrupt_frames), "--latency-ms", str(args.latency_ms)]
-    cmd += ["--watchdog-periods", str(args.watchdog_periods)]
+    n = 1000 if args.tolerant else args.watchdog_periods
+    cmd += ["--watchdog-periods", str(n)]
     if args.busy_poll:
         cmd.append("--busy-poll")
     proc = subprocess.Popen(
@@ -52,7 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plant", default="integrator", choices=("integrator", "pybullet", "analytic"))
     ap.add_argument("--corrupt-frames", type=float, default=0.0)
     ap.add_argument("--latency-ms", type=float, default=0.0)
-    ap.add_argument("--watchdog-periods", type=int, default=5)
+    ap.add_argument("--watchdog-periods", type=int, default=5, help="N: the spec's 5 periods")
+    ap.add_argument(
+        "--tolerant",
+        action="store_true",
+        help="emulator watchdog at 1000 periods so the run always completes; gaps longer than "
+        "N periods are still counted (gaps_over_watchdog)",
+    )
     ap.add_argument("--busy-poll", action="store_true", help="emulator spins (MCU-like latency)")
     ap.add_argument("--busy-wait", action="store_true", help="host spins while awaiting replies")
     ap.add_argument("--spin", type=float, default=3e-4, help="host spin before each boundary (s)")
@@ -88,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         error = f"{type(exc).__name__}: {exc}"
         wall = float("nan")
     finally:
-        stats = host.timing_stats()
+        stats = host.timing_stats(args.watchdog_periods)
         host.close()
         if proc is not None:
             proc.send_signal(signal.SIGTERM)

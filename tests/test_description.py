@@ -177,25 +177,14 @@ def test_home_pose_of_the_shipped_file_is_reachable_inside_the_limits():
     assert np.all(q > desc.joint_lower) and np.all(q < desc.joint_upper)
 
 
-# ---- known library bugs (reported; strict xfail so a fix shows up as XPASS) -------------------
+# ---- regressions of fixed library bugs ---------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="BUG description.py:143: a non-list half_a_arms raises TypeError, not DescriptionError",
-)
 @pytest.mark.parametrize("value", ["5", '[1, "x"]'])
 def test_non_list_half_arms_names_the_field(tmp_path, value):
     assert "geometry.half_a_arms" in load_error(variant(tmp_path, "half_a_arms", value))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=UnicodeDecodeError,
-    reason="BUG description.py:227-228: a non-UTF-8 file escapes as UnicodeDecodeError "
-    "(only OSError is caught), so the message does not name the path",
-)
 def test_undecodable_file_names_the_path(tmp_path):
     path = tmp_path / "binary.toml"
     path.write_bytes(b"\xff\xfe\x00 not toml")

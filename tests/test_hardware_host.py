@@ -217,6 +217,25 @@ def test_reset_cannot_teleport(rig: Rig) -> None:
     assert host.state == L.ACTIVE
 
 
+def test_other_faults_need_an_explicit_acknowledge(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.zeros(4))
+    rig.emu.set_drive_alarm(0)
+    with pytest.raises(BackendError, match="DRIVE_ALARM_1"):
+        _pd(host, host.joint_state()[0], 50)
+    host.reconnect()
+    host.clear_estop()  # the failed step sent an e-stop; the alarm stays latched
+    with pytest.raises(BackendError, match="acknowledge_faults"):
+        host.activate()
+    with pytest.raises(BackendError, match="still present"):
+        host.acknowledge_faults()  # the drive still alarms
+    rig.emu.set_drive_alarm(0, False)
+    host.acknowledge_faults()
+    host.activate()
+    host.step(np.zeros(4))
+
+
 def test_reset_after_idle_watchdog_trip(rig: Rig) -> None:
     """Between episodes the host is idle past the watchdog: it trips; reset() re-arms."""
     host = rig.connect()
@@ -345,6 +364,22 @@ def test_closed_loop_with_five_percent_corrupted_frames() -> None:
         assert link.frames_corrupted_rx > 30 and link.frames_corrupted_tx > 30
         assert stats["missed_replies"] >= link.frames_corrupted_tx // 2
         assert np.abs(q_true - target).max() < 2e-3
+    finally:
+        r.close()
+
+
+def test_closed_loop_with_latency_and_dropped_bytes() -> None:
+    """2 ms added MCU -> host latency (every reply 'late') and 0.1 % of the bytes lost."""
+    r = Rig(faults=FaultConfig(drop_bytes=1e-3, latency_s=2e-3, seed=4))
+    try:
+        host = r.connect()
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+        target = host.joint_state()[0] + 0.03
+        _pd(host, target, 800, kp=4.0, kd=0.3)
+        stats = host.timing_stats()
+        assert host.steps == 800 and stats["missed_replies"] > 700  # late, not lost
+        assert r.emu.stats().link.bytes_dropped_rx + r.emu.stats().link.bytes_dropped_tx > 10
+        assert np.abs(r.plant.joint_state()[0] - target).max() < 5e-3
     finally:
         r.close()
 

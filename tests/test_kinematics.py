@@ -242,7 +242,7 @@ def test_elbow_points_sit_at_l1_from_the_motor_axis_and_rods_at_l2():
     assert np.all(kinematics.elbow_points(DESC, np.full(4, math.radians(10.0)))[:, 2] < 0)
 
 
-# ---- known library bug (reported; strict xfail so a fix shows up as XPASS) --------------------
+# ---- regression: IK accuracy where G = F ------------------------------------------------------
 
 # Where G_i = F_i, eq (3)'s t = (-E - sqrt(E^2 + F^2 - G^2)) / (G - F) is 0/0: the other root of
 # the quadratic is q = 180 deg. Directly below home at Z* = -sqrt(L2^2 - (L1 - R + r)^2) every
@@ -263,11 +263,6 @@ def test_stable_reference_ik_agrees_with_inverse_on_well_conditioned_poses():
     np.testing.assert_allclose(stable_ik(good), kinematics.inverse(DESC, good), atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG kinematics.py:104 q = 2 atan2(-E - sqrt(disc), G - F) is 0/0 where G = F: "
-    "at (0, 0, -0.5197, 0) it returns q = 0 (true 26.003 deg) with no error",
-)
 @pytest.mark.parametrize("dz", [0.0, 1e-12, 1e-10])
 def test_ik_is_accurate_near_g_equal_f(dz):
     x = np.array([0.0, 0.0, Z_DEGENERATE + dz, 0.0])
@@ -277,11 +272,6 @@ def test_ik_is_accurate_near_g_equal_f(dz):
     assert np.abs(kinematics.closure_residual(DESC, x, q)).max() < 1e-12
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG kinematics.py:104 (G = F cancellation): one of the 1000 random poses has a "
-    "closure residual 7e-11 m^2 and an IK->FK theta error 2.3e-9 rad",
-)
 def test_ik_then_fk_theta_round_trip_on_all_1000_poses():
     q = kinematics.inverse(DESC, POSES)
     x, _ = kinematics.forward(DESC, q)

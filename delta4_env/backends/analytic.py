@@ -610,8 +610,9 @@ class AnalyticBatch:
     - ``"euler"`` (default): semi-implicit (symplectic) Euler, dq first, then q with the new dq;
       the friction slope D is taken linearly implicit, (M + h D) q_ddot = rhs;
     - ``"ros2"``: the 2-stage, 2nd-order Rosenbrock-W method (Verwer et al. 1999) with
-      W = M + (1 + 1/sqrt 2) h D: second order whatever D, L-stable in the friction;
-      about 1.8x the cost of a Euler step and some 500x more accurate at 1 ms.
+      W = M + (1 + 1/sqrt 2) h D: second order whatever D, L-stable in the friction. About 2x
+      the cost of a batched Euler step; at 1 ms, 600-3600x more accurate without friction,
+      ~6x with stiff Coulomb friction (measured over 0.5 s against a fine-step reference).
 
     After every (sub)step the platform pose x of each robot is found by Newton on eq (1) from
     the second-order Taylor prediction x + J_x dq_h + 1/2 (J_x_dot dq_h) (one iteration in

@@ -325,10 +325,12 @@ class PyBulletBackend(Backend):
                 forces=tau - self.plant.friction_torque(self._q, self._dq) if friction else tau
             )
             force = ext.at(self._time)
-            if force is not None:
+            if force is not None:  # at the platform centre, between the two halves
                 bc = self._client
-                pos = bc.getBasePositionAndOrientation(self.platform)[0]
-                bc.applyExternalForce(self.platform, -1, force, pos, pybullet.WORLD_FRAME)
+                centre = self.platform_pose()[:3]
+                bc.applyExternalForce(
+                    self.platform, -1, force, centre.tolist(), pybullet.WORLD_FRAME
+                )
             self._c_step()
             self._time += self.physics_dt
         self._read_state()

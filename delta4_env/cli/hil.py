@@ -40,9 +40,14 @@ def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> B
         return DoubleIntegratorBackend(control_dt)
     if name not in PLANTS:
         raise ValueError(f"unknown emulator backend {name!r}: choose one of {', '.join(PLANTS)}")
-    from delta4_env.backends import make_backend
+    try:
+        from delta4_env.backends import make_backend
 
-    return make_backend(name, plant, control_dt)
+        return make_backend(name, plant, control_dt)
+    except ImportError as exc:
+        raise ValueError(
+            f"emulator backend {name!r} is not available ({exc}): try --backend integrator"
+        ) from None
 
 
 def _fraction(text: str) -> float:

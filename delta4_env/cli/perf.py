@@ -23,20 +23,34 @@ import sys
 import time
 
 import numpy as np
+from numba import njit
 
 from delta4_env.backends import DEFAULT_BACKEND
 
 
+@njit(cache=True)
+def _pd(obs: np.ndarray, kp: float, kd: float) -> np.ndarray:
+    flat = obs.reshape(-1, 28)
+    out = np.empty((flat.shape[0], 4))
+    for r in range(flat.shape[0]):
+        for j in range(4):
+            a = kp * flat[r, 20 + j] + kd * (flat[r, 12 + j] - flat[r, 4 + j])
+            out[r, j] = min(1.0, max(-1.0, a))
+    return out
+
+
 class JointPD:
-    """A lean joint PD on the observation (the paper's PID gains without the integral)."""
+    """A lean joint PD on the observation: the paper's PID gains without the integral, in the
+    same units reading (volts per degree, +-8 V = the rated torque). Compiled, so that
+    ``delta4 perf`` measures the environment, not the controller's numpy overhead."""
 
     def __init__(self, kp_deg: float = 40.0, kd_deg: float = 0.2, fraction: float = 1.3 / 3.8):
         scale = math.degrees(1.0) / 8.0 * fraction  # volts per degree -> normalized action
         self.kp, self.kd = kp_deg * scale, kd_deg * scale
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        a = self.kp * obs[..., 20:24] + self.kd * (obs[..., 12:16] - obs[..., 4:8])
-        return np.clip(a, -1.0, 1.0)
+        out = _pd(np.ascontiguousarray(obs), self.kp, self.kd)
+        return out[0] if obs.ndim == 1 else out
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -79,6 +79,10 @@ class Emulator:
         self._parser = mcu_parser()
         pose = np.asarray(description.home_pose, dtype=float)
         q = kinematics.inverse(description, pose) if q0 is None else np.asarray(q0, dtype=float)
+        # One throw-away step first: a JIT-compiled plant pays its compile time now, not on the
+        # first command (which would stall the emulated MCU for hundreds of ms).
+        backend.reset(q, np.zeros(4), pose)
+        backend.step(np.zeros(4))
         backend.reset(q, np.zeros(4), pose)
         self.mcu.set_measurement(*backend.joint_state())
         self._master, self._slave = os.openpty()
@@ -121,7 +125,6 @@ class Emulator:
             self._close_fds()
 
     def _loop(self) -> None:
-        fd = self._master
         next_tick = self._clock() + self.dt
         while not self._stop.is_set():
             if self._frozen.is_set():  # a hung MCU: reads nothing, ticks nothing
@@ -135,21 +138,14 @@ class Emulator:
             if due is not None:
                 wake = min(wake, due)
             timeout = 0.0 if self.busy_poll else max(0.0, wake - now)
-            readable, _, _ = select.select([fd], [], [], timeout)
-            if readable and not self._frozen.is_set():
-                try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    data = b""
-                except OSError as exc:
-                    if exc.errno == errno.EIO:  # no slave open (cannot happen: we hold one)
-                        data = b""
-                    else:
-                        raise
-                if data:
-                    self._on_bytes(data)
+            self._receive(timeout)
             now = self._clock()
             if now >= next_tick:
+                # Bytes that arrived while this process was not scheduled are taken first: the
+                # emulator's own scheduling gaps must not count against the host's watchdog.
+                while self._receive(0.0):
+                    pass
+                now = self._clock()
                 with self._lock:
                     self._send(self.mcu.tick(now), now)
                     self._track_zero(now)
@@ -159,6 +155,23 @@ class Emulator:
             late = self.injector.pop_due(now)
             if late:
                 self._write(late)
+
+    def _receive(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for bytes and handle them; True if any came."""
+        readable, _, _ = select.select([self._master], [], [], timeout)
+        if not readable or self._frozen.is_set():
+            return False
+        try:
+            data = os.read(self._master, 4096)
+        except BlockingIOError:
+            return False
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no slave open (cannot happen: we hold one)
+                return False
+            raise
+        if data:
+            self._on_bytes(data)
+        return bool(data)
 
     def _on_bytes(self, data: bytes) -> None:
         data = self.injector.rx(data)

@@ -3,7 +3,8 @@
 Lifecycle (ros2_control-like)::
 
     UNCONFIGURED --configure()--> INACTIVE --activate()--> ACTIVE
-    ACTIVE --deactivate()--> INACTIVE            INACTIVE --clear_estop()--> INACTIVE
+    ACTIVE --deactivate()--> INACTIVE
+    INACTIVE --clear_estop() / acknowledge_faults()--> INACTIVE
     ACTIVE --error in step() (e-stop sent)--> ERROR --reconnect()--> INACTIVE
     any --close() (e-stop sent)--> UNCONFIGURED
 
@@ -16,7 +17,9 @@ checked), then activates, acknowledging a watchdog trip of the idle time between
 ``step`` runs at the control rate in real time: it sleeps, then spins, to the next period
 boundary, sends the torque (after the shared safety layer), and waits up to ``reply_timeout``
 for the STATE answering it. A reply lost on the link is not an error (the state stays one period
-old); no valid frame for ``timeout`` s is (a dead link). :meth:`timing_stats` reports it all.
+old); no valid frame for ``timeout`` s of commands is (a dead link). :meth:`timing_stats`
+reports it all. The joint state after ``step(tau_k)`` is the MCU's encoder sample taken when
+tau_k was applied, i.e. one period behind the simulators' convention (docs/protocol.md, 7).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from delta4_env.errors import BackendError
 from delta4_env.hardware.link import LinkError, SerialLink
 from delta4_env.hardware.protocol import (
     ESTOP_FAULTS,
+    LATCHED_FAULTS,
     PROTOCOL_VERSION,
     SCHEMA_HASH,
     EstopReason,
@@ -51,6 +55,7 @@ from delta4_env.hardware.protocol import (
     host_parser,
     seq_newer,
 )
+from delta4_env.hardware.timing import LoopClock
 from delta4_env.safety import SafetyLimits
 
 
@@ -79,17 +84,6 @@ def _reply_name(code: int) -> str:
         return Reply(code).name
     except ValueError:
         return f"0x{code:02x}"
-
-
-def _percentiles(values: collections.deque[float]) -> dict[str, float | None]:
-    if not values:
-        return {"p50": None, "p99": None, "max": None}
-    a = np.fromiter(values, dtype=float) * 1e3
-    return {
-        "p50": float(np.percentile(a, 50)),
-        "p99": float(np.percentile(a, 99)),
-        "max": float(a.max()),
-    }
 
 
 class SerialBackend(Backend):
@@ -123,7 +117,6 @@ class SerialBackend(Backend):
         self.reset_tolerance = reset_tolerance
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
-        self.spin = float(spin)
         self.busy_wait = bool(busy_wait)
         self.safety = SafetyLimits.from_description(description, torque_scale=torque_scale)
         self._link = SerialLink(port, baudrate)
@@ -151,14 +144,8 @@ class SerialBackend(Backend):
         )
         #: MCU clock (us) at which the last TORQUE was applied (from its STATE reply)
         self.last_command_mcu_time_us: int | None = None
-        # timing
-        self._deadline: float | None = None
-        self._last_send: float | None = None
-        self._periods: collections.deque[float] = collections.deque(maxlen=history)
-        self._lateness: collections.deque[float] = collections.deque(maxlen=history)
-        self._rtts: collections.deque[float] = collections.deque(maxlen=history)
+        self.clock = LoopClock(self.control_dt, spin, history)
         self.steps = 0
-        self.overruns = 0
         self.missed_replies = 0
         self.mcu_frames_lost = 0
 
@@ -173,6 +160,8 @@ class SerialBackend(Backend):
             return
         if self._state == Lifecycle.ERROR:
             raise BackendError("configure() refused in ERROR: call reconnect()")
+        # warm the safety layer up (it may JIT-compile on its first call): not inside step()
+        self.safety.limit(np.zeros(4), np.zeros(4), np.zeros(4))
         self._link.open()
         self._parser.reset()
         self._mcu_seq = None
@@ -237,7 +226,8 @@ class SerialBackend(Backend):
     def activate(self) -> None:
         """Enable the drives: INACTIVE -> ACTIVE. Refused while an e-stop is latched.
 
-        A latched fault whose cause is gone (a watchdog trip while idle) is acknowledged first.
+        A watchdog trip alone (the host idle between episodes) is acknowledged on the way; any
+        other latched fault refuses: see why, then :meth:`acknowledge_faults`.
         """
         if self._state == Lifecycle.ACTIVE:
             return
@@ -249,11 +239,13 @@ class SerialBackend(Backend):
                 f"({describe_faults(self.fault_flags)}): make the rig safe, then call clear_estop()"
             )
         if st.mcu_state == McuState.FAULT:
-            st = self._command(MsgType.DISABLE)
-            if st.mcu_state != McuState.DISABLED:
+            latched = st.fault_flags & LATCHED_FAULTS
+            if latched & ~Fault.WATCHDOG:
                 raise BackendError(
-                    f"activate() refused: MCU fault not cleared ({describe_faults(st.fault_flags)})"
+                    f"activate() refused: MCU fault latched ({describe_faults(latched)}): find "
+                    "the cause, then call acknowledge_faults()"
                 )
+            st = self.acknowledge_faults()
         if st.mcu_state == McuState.IDLE:
             raise BackendError("activate() refused: the MCU lost the session, call reconnect()")
         st = self._command(MsgType.ENABLE)
@@ -263,8 +255,18 @@ class SerialBackend(Backend):
                 f"{_reply_name(st.reply)}, faults {describe_faults(st.fault_flags)})"
             )
         self._state = Lifecycle.ACTIVE
-        self._deadline = None
-        self._last_send = None
+        self.clock.restart()
+
+    def acknowledge_faults(self) -> Message:
+        """Acknowledge latched MCU faults whose cause is gone (DISABLE in FAULT); INACTIVE only."""
+        self._require(Lifecycle.INACTIVE, "acknowledge_faults()")
+        st = self._command(MsgType.DISABLE)
+        if st.mcu_state != McuState.DISABLED:
+            raise BackendError(
+                f"MCU fault not cleared ({describe_faults(st.fault_flags)}, state "
+                f"{McuState(st.mcu_state).name}): its cause is still present"
+            )
+        return st
 
     def deactivate(self) -> None:
         """Disable the drives (zero torque): ACTIVE -> INACTIVE."""
@@ -345,8 +347,7 @@ class SerialBackend(Backend):
         if was_active and st.mcu_state != McuState.ENABLED:
             self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
         self.activate()
-        self._deadline = None
-        self._last_send = None
+        self.clock.restart()
 
     def step(self, tau: np.ndarray) -> None:
         """Send ``tau`` (N*m) at the next period boundary; the joint state is the MCU's reply.
@@ -374,7 +375,7 @@ class SerialBackend(Backend):
         safe, self.safety_flags = self.safety.limit(cmd, self._q, self._dq)
         if not np.all(np.isfinite(safe)):  # defence in depth: nothing non-finite on the wire
             raise BackendError(f"safety layer returned non-finite torque {safe!r}")
-        t_send = self._wait_for_slot()
+        t_send = self.clock.wait()
         seq = self._send(MsgType.TORQUE, tau=safe.tolist())
         reply = self._await(
             lambda m: m.type == MsgType.STATE and m.echo_seq == seq,
@@ -392,7 +393,7 @@ class SerialBackend(Backend):
                     f"{self.timeout * 1e3:.0f} ms): link dead or MCU hung"
                 )
         else:
-            self._rtts.append(now - t_send)
+            self.clock.rtts.append(now - t_send)
             if reply.reply == Reply.OK:
                 self.last_command_mcu_time_us = reply.mcu_time_us
             if reply.reply not in (Reply.OK, Reply.STALE_SEQ):
@@ -407,31 +408,6 @@ class SerialBackend(Backend):
                 + (" (host loop stalled?)" if self.fault_flags & Fault.WATCHDOG else "")
             )
         self.steps += 1
-
-    def _wait_for_slot(self) -> float:
-        """Sleep/spin to the next period boundary; count an overrun if it has already passed."""
-        now = time.perf_counter()
-        dt = self.control_dt
-        if self._deadline is None:
-            deadline = now
-        else:
-            deadline = self._deadline + dt
-            if now > deadline + 0.05 * dt:
-                self.overruns += 1
-                if now > deadline + dt:  # a whole slot missed: re-anchor rather than burst
-                    deadline = now
-        self._deadline = deadline
-        remaining = deadline - now
-        if remaining > self.spin:
-            time.sleep(remaining - self.spin)
-        while time.perf_counter() < deadline:
-            pass
-        t = time.perf_counter()
-        if self._last_send is not None:
-            self._periods.append(t - self._last_send)
-        self._lateness.append(t - deadline)
-        self._last_send = t
-        return t
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The latest measured (q, dq), rad and rad/s (polled from the MCU unless ACTIVE)."""
@@ -455,31 +431,30 @@ class SerialBackend(Backend):
                 return ((t_us - self.last_command_mcu_time_us) & 0xFFFFFFFF) * 1e-6
         return None
 
-    def timing_stats(self) -> dict[str, Any]:
+    def timing_stats(self, watchdog_periods: int | None = None) -> dict[str, Any]:
         """Loop timing since construction (ms): the period between commands and the round trip
         (p50/p99/max), the lateness of each command after its boundary; ``overruns``: steps
         entered more than 5 % of a period after their boundary (the loop re-anchors after a
-        whole missed period); ``missed_replies``: STATEs not back within ``reply_timeout``."""
-        per = _percentiles(self._periods)
-        rtt = _percentiles(self._rtts)
-        late = _percentiles(self._lateness)
-        return {
-            "control_dt_ms": self.control_dt * 1e3,
-            "steps": self.steps,
-            "period_p50_ms": per["p50"],
-            "period_p99_ms": per["p99"],
-            "period_max_ms": per["max"],
-            "lateness_p99_ms": late["p99"],
-            "lateness_max_ms": late["max"],
-            "rtt_p50_ms": rtt["p50"],
-            "rtt_p99_ms": rtt["p99"],
-            "rtt_max_ms": rtt["max"],
-            "overruns": self.overruns,
-            "missed_replies": self.missed_replies,
-            "host_bad_frames": self._parser.stats.bad_frames,
-            "mcu_bad_frames": self.mcu_rx_bad_frames,
-            "mcu_frames_lost": self.mcu_frames_lost,
-        }
+        whole missed period); ``missed_replies``: STATEs not back within ``reply_timeout``;
+        ``gaps_over_watchdog``: periods longer than ``watchdog_periods`` control periods (default:
+        the MCU's N), each of which trips the MCU's watchdog."""
+        n = watchdog_periods or (self.info.watchdog_periods if self.info else 5)
+        stats = self.clock.stats(n * self.control_dt)
+        stats.update(
+            {
+                "steps": self.steps,
+                "watchdog_periods": n,
+                "missed_replies": self.missed_replies,
+                "host_bad_frames": self._parser.stats.bad_frames,
+                "mcu_bad_frames": self.mcu_rx_bad_frames,
+                "mcu_frames_lost": self.mcu_frames_lost,
+            }
+        )
+        return stats
+
+    @property
+    def overruns(self) -> int:
+        return self.clock.overruns
 
     # ---- internals -----------------------------------------------------------------------
     def _require(self, state: Lifecycle, what: str) -> None:

@@ -1,0 +1,19 @@
+# SAC for the residual on top of SSMC (stable-baselines3 keyword arguments + our keys).
+# The agent acts at 1 kHz / rate_divider; horizon_s sets gamma = exp(-agent_dt / horizon_s).
+learning_rate: 0.0003
+buffer_size: 200000
+learning_starts: 2000
+batch_size: 256
+tau: 0.005
+train_freq: 1
+gradient_steps: 1
+ent_coef: auto_0.05
+target_entropy: -8.0
+policy_kwargs:
+  net_arch: [64, 64]
+# ours
+horizon_s: 0.2
+reward_scale: 10.0
+reward_clip: 20.0
+init_log_std: -1.0
+torch_threads: 1

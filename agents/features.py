@@ -1,0 +1,82 @@
+"""The residual policy's observation: the env observation scaled to O(1), float32, bounded.
+
+``[e, e_dot, eps, q_ref, dq_ref, ddq_ref]`` (24 values, 4 per group), from the env observation
+(:mod:`delta4_env.observation`) by one affine map then a clip to +-:data:`BOUND`:
+
+==========  =====================================  =========================================
+group       source                                 scale (1 unit =)
+==========  =====================================  =========================================
+e           e = q_ref - q                          0.1 deg (the SSMC's error is ~0.1 deg)
+e_dot       dq_ref - dq (measured velocity)        100 deg/s (encoder-difference noise is
+                                                   ~22 deg/s per count at 1 ms)
+eps         eps = H e                              0.1 deg
+q_ref       (q_ref - joint mid-range)              half the joint range
+dq_ref      joint reference velocity               0.5 rad/s
+ddq_ref     joint reference acceleration           1 rad/s^2
+==========  =====================================  =========================================
+
+The residual never sees the base controller's action (it is a function of the state only).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from delta4_env import observation as L
+from delta4_env.description import RobotDescription
+
+GROUPS: tuple[str, ...] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
+SIZE = 4 * len(GROUPS)
+BOUND = 10.0
+#: Bumped whenever the map changes: a model trained on another version is refused.
+VERSION = 1
+
+DEG = math.degrees(1.0)
+
+
+class ResidualFeatures:
+    """``features(obs)`` for one env observation (28,) or a batch (n, 28) -> float32 (.., 24)."""
+
+    version = VERSION
+    size = SIZE
+    groups = GROUPS
+
+    def __init__(self, description: RobotDescription) -> None:
+        lower = np.broadcast_to(np.asarray(description.joint_lower, dtype=np.float64), (4,))
+        upper = np.broadcast_to(np.asarray(description.joint_upper, dtype=np.float64), (4,))
+        mid, half = (upper + lower) / 2.0, (upper - lower) / 2.0
+        A = np.zeros((SIZE, L.SIZE))
+        b = np.zeros(SIZE)
+        eye = np.eye(4)
+
+        def rows(group: str) -> slice:
+            i = GROUPS.index(group)
+            return slice(4 * i, 4 * i + 4)
+
+        A[rows("e"), L.E] = eye * DEG * 10.0
+        A[rows("e_dot"), L.DQ_REF] = eye * DEG / 100.0
+        A[rows("e_dot"), L.DQ] = -eye * DEG / 100.0
+        A[rows("eps"), L.EPS] = eye * DEG * 10.0
+        A[rows("q_ref"), L.Q_REF] = np.diag(1.0 / half)
+        b[rows("q_ref")] = -mid / half
+        A[rows("dq_ref"), L.DQ_REF] = eye / 0.5
+        A[rows("ddq_ref"), L.DDQ_REF] = eye / 1.0
+        self._At = np.ascontiguousarray(A.T)
+        self._b = b
+        self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(SIZE,), dtype=np.float32)
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.shape[-1] != L.SIZE:
+            raise ValueError(
+                f"observation must have {L.SIZE} entries in its last axis, got {obs.shape}"
+            )
+        out = obs @ self._At + self._b
+        np.clip(out, -BOUND, BOUND, out=out)
+        return out.astype(np.float32)
+
+    def names(self) -> list[str]:
+        return [f"{g}[{j + 1}]" for g in GROUPS for j in range(4)]

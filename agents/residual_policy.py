@@ -1,0 +1,331 @@
+"""The deployable residual controller: base controller + alpha * (SB3 actor as a numpy MLP).
+
+:class:`ResidualPolicy` has the SB3 predictor shape and is what ``baselines.make("residual")``
+returns. The SB3 actor's deterministic output (SAC: tanh(mu), TD3: its tanh MLP, PPO: the mean
+clipped to [-1, 1]) is copied once into numpy arrays: a step is a few 24x64x64x4 matmuls instead
+of ``model.predict`` (tensor conversion, space checks); see docs/residual-rl.md for the timing.
+
+A saved model is ``NAME.zip`` (stable-baselines3) + ``NAME.json`` next to it (metadata: algo,
+base, alpha, rate_divider, features version, control rate, seed, steps, command).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents import features as feat
+from agents.residual_wrapper import check_alpha, check_rate_divider
+from delta4_env import observation as L
+from delta4_env.description import RobotDescription
+from delta4_env.errors import Delta4Error
+
+FORMAT = "delta4-residual/1"
+_ACTIVATIONS = ("relu", "tanh", "elu", "leakyrelu", "silu")
+
+
+class ResidualModelError(Delta4Error, ValueError):
+    """A residual model file is missing, unreadable or does not fit this project."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(f"residual model {path}: {reason}")
+        self.path = str(path)
+        self.reason = reason
+
+
+def metadata_path(path: str | Path) -> Path:
+    """``NAME.json`` next to ``NAME.zip``."""
+    p = Path(path)
+    return p.with_suffix(".json") if p.suffix == ".zip" else p.with_name(p.name + ".json")
+
+
+def _activation(name: str, x: np.ndarray) -> np.ndarray:
+    if name == "relu":
+        return np.maximum(x, 0.0)
+    if name == "tanh":
+        return np.tanh(x)
+    if name == "elu":
+        return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+    if name == "leakyrelu":
+        return np.where(x > 0, x, 0.01 * x)
+    if name == "silu":
+        return x / (1.0 + np.exp(-x))
+    raise ValueError(f"unsupported activation {name!r}")
+
+
+@dataclass
+class NumpyMLP:
+    """y = out(W_n act(... act(W_1 x + b_1)) + b_n), ``out`` in ("tanh", "clip")."""
+
+    weights: list[np.ndarray]  # (out, in), float64
+    biases: list[np.ndarray]
+    activation: str
+    output: str
+
+    def __post_init__(self) -> None:
+        self._wt = [np.ascontiguousarray(w.T) for w in self.weights]
+
+    @property
+    def in_dim(self) -> int:
+        return self.weights[0].shape[1]
+
+    @property
+    def out_dim(self) -> int:
+        return self.weights[-1].shape[0]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = np.asarray(x, dtype=np.float64)
+        last = len(self._wt) - 1
+        for i, (wt, b) in enumerate(zip(self._wt, self.biases, strict=True)):
+            h = h @ wt + b
+            if i < last:
+                h = _activation(self.activation, h)
+        return np.tanh(h) if self.output == "tanh" else np.clip(h, -1.0, 1.0)
+
+
+def _activation_name(fn: Any, default: str) -> str:
+    if fn is None:
+        return default
+    name = getattr(fn, "__name__", type(fn).__name__).lower()
+    if name not in _ACTIVATIONS:
+        raise ValueError(f"unsupported activation function {name!r}")
+    return name
+
+
+def _indexed(state: dict[str, Any], prefix: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(weight, bias) of ``prefix.<i>.weight`` for increasing i."""
+    pat = re.compile(re.escape(prefix) + r"\.(\d+)\.weight$")
+    idx = sorted(int(m.group(1)) for k in state if (m := pat.match(k)))
+    return [(_np(state[f"{prefix}.{i}.weight"]), _np(state[f"{prefix}.{i}.bias"])) for i in idx]
+
+
+def _np(t: Any) -> np.ndarray:
+    return np.asarray(t.detach().cpu().numpy() if hasattr(t, "detach") else t, dtype=np.float64)
+
+
+def actor_mlp(algo: str, state: dict[str, Any], activation_fn: Any = None) -> NumpyMLP:
+    """The deterministic actor of an SB3 policy state dict as a :class:`NumpyMLP`."""
+    algo = algo.lower()
+    if algo == "sac":
+        if "actor.mu.weight" not in state:
+            raise ValueError("no SAC actor (actor.mu) in the policy: gSDE is not supported")
+        layers = _indexed(state, "actor.latent_pi")
+        layers.append((_np(state["actor.mu.weight"]), _np(state["actor.mu.bias"])))
+        act, out = _activation_name(activation_fn, "relu"), "tanh"
+    elif algo == "td3":
+        layers = _indexed(state, "actor.mu")
+        act, out = _activation_name(activation_fn, "relu"), "tanh"
+    elif algo == "ppo":
+        if "action_net.weight" not in state:
+            raise ValueError("no PPO action_net in the policy")
+        layers = _indexed(state, "mlp_extractor.policy_net")
+        layers.append((_np(state["action_net.weight"]), _np(state["action_net.bias"])))
+        act, out = _activation_name(activation_fn, "tanh"), "clip"
+    else:
+        raise ValueError(f"unknown algorithm {algo!r}")
+    if not layers:
+        raise ValueError(f"no actor layers found for {algo}")
+    for (w0, _), (w1, _) in zip(layers, layers[1:], strict=False):
+        if w1.shape[1] != w0.shape[0]:
+            raise ValueError("actor layer sizes do not chain")
+    return NumpyMLP([w for w, _ in layers], [b for _, b in layers], act, out)
+
+
+def sb3_actor_mlp(model: Any) -> NumpyMLP:
+    """:func:`actor_mlp` of a live SB3 model (SAC, TD3 or PPO)."""
+    algo = type(model).__name__.lower()
+    kwargs = getattr(model, "policy_kwargs", {}) or {}
+    return actor_mlp(algo, model.policy.state_dict(), kwargs.get("activation_fn"))
+
+
+class ResidualPolicy:
+    """``predict`` = clip(base(obs) + alpha * residual(features(obs)), -1, 1).
+
+    The residual is recomputed every ``rate_divider`` calls (held in between), exactly as the
+    :class:`~agents.residual_wrapper.ResidualWrapper` it was trained in; the base controller
+    runs every call. ``episode_start`` (or :meth:`reset`) restarts both.
+    """
+
+    display_name = "SSMC+RL"
+
+    def __init__(
+        self,
+        base: Any,
+        actor: NumpyMLP,
+        alpha: float,
+        rate_divider: int,
+        description: RobotDescription,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.base = base
+        self.actor = actor
+        self.alpha = check_alpha(alpha)
+        self.rate_divider = check_rate_divider(rate_divider)
+        self.features = feat.ResidualFeatures(description)
+        if actor.in_dim != self.features.size or actor.out_dim != 4:
+            raise ValueError(
+                f"actor maps {actor.in_dim} -> {actor.out_dim} values, expected "
+                f"{self.features.size} -> 4"
+            )
+        self.metadata = dict(metadata or {})
+        self._count = np.zeros(1, dtype=np.int64)
+        self._residual = np.zeros((1, 4))
+
+    def reset(self) -> None:
+        self.base.reset()
+        self._count = np.zeros(1, dtype=np.int64)
+        self._residual = np.zeros((1, 4))
+
+    def residual(self, observation: np.ndarray) -> np.ndarray:
+        """The actor's residual in [-1, 1]^4 for env observation(s) (no holding, no state)."""
+        return self.actor(self.features(observation))
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != L.SIZE:
+            raise ValueError(
+                f"observation must have shape ({L.SIZE},) or (n, {L.SIZE}), got {obs.shape}"
+            )
+        single = obs.ndim == 1
+        batch = obs.reshape(-1, L.SIZE)
+        n = batch.shape[0]
+        # the base validates observation and episode_start and resets its own rows
+        base_action, _ = self.base.predict(observation, episode_start=episode_start)
+        if self._count.shape[0] != n:
+            self._count = np.zeros(n, dtype=np.int64)
+            self._residual = np.zeros((n, 4))
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(n)
+            self._count[starts] = 0
+        due = self._count % self.rate_divider == 0
+        if due.all():
+            self._residual = self.actor(self.features(batch))
+        elif due.any():
+            self._residual[due] = self.actor(self.features(batch[due]))
+        self._count += 1
+        applied = np.clip(
+            np.asarray(base_action, dtype=np.float64).reshape(n, 4) + self.alpha * self._residual,
+            -1.0, 1.0,
+        ).astype(np.float32)
+        return (applied[0] if single else applied), state
+
+    # ---- construction -------------------------------------------------------------------
+    @classmethod
+    def from_model(
+        cls,
+        model: Any,
+        base: Any,
+        alpha: float,
+        rate_divider: int,
+        description: RobotDescription,
+    ) -> ResidualPolicy:
+        """From a live SB3 model (its current weights, copied)."""
+        return cls(base, sb3_actor_mlp(model), alpha, rate_divider, description)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        dt: float = 1e-3,
+        description: RobotDescription | None = None,
+        **overrides: Any,
+    ) -> ResidualPolicy:
+        """From ``NAME.zip`` + ``NAME.json``; ResidualModelError (one line) if unusable.
+
+        ``overrides``: ``alpha`` or ``rate_divider`` to replace the trained values.
+        """
+        from delta4_env.description import load as load_description
+
+        unknown = set(overrides) - {"alpha", "rate_divider"}
+        if unknown:
+            raise TypeError(f"unknown residual option(s): {', '.join(sorted(unknown))}")
+        description = load_description() if description is None else description
+        meta = read_metadata(path)
+        trained_hz = float(meta.get("control_hz", 1000.0))
+        if not math.isclose(1.0 / dt, trained_hz, rel_tol=1e-6):
+            raise ResidualModelError(
+                path, f"trained at {trained_hz:g} Hz, the env runs at {1.0 / dt:g} Hz"
+            )
+        actor = read_actor(path, meta)
+        import baselines
+
+        base_name = str(meta["base"])
+        try:
+            base = baselines.make(base_name, dt=dt, description=description)
+        except ValueError as exc:
+            raise ResidualModelError(path, f"base controller: {exc}") from None
+        alpha = overrides.get("alpha", meta["alpha"])
+        k = overrides.get("rate_divider", meta["rate_divider"])
+        try:
+            policy = cls(base, actor, alpha, k, description, meta)
+        except ValueError as exc:
+            raise ResidualModelError(path, str(exc)) from None
+        if base_name != "ssmc":
+            policy.display_name = f"{base_name.upper()}+RL"
+        return policy
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The JSON next to a model, checked; ResidualModelError if missing or incompatible."""
+    p = Path(path)
+    if not p.is_file():
+        raise ResidualModelError(p, "file not found")
+    mp = metadata_path(p)
+    try:
+        meta = json.loads(mp.read_text())
+    except FileNotFoundError:
+        raise ResidualModelError(p, f"metadata file {mp.name} not found next to it") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ResidualModelError(p, f"metadata {mp.name} unreadable: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ResidualModelError(p, f"metadata {mp.name} is not a {FORMAT} file")
+    missing = [k for k in ("algo", "base", "alpha", "rate_divider", "features") if k not in meta]
+    if missing:
+        raise ResidualModelError(p, f"metadata {mp.name} lacks {', '.join(missing)}")
+    if meta["features"] != feat.VERSION:
+        raise ResidualModelError(
+            p, f"trained on observation features v{meta['features']}, this build has "
+               f"v{feat.VERSION}"
+        )
+    return meta
+
+
+def read_actor(path: str | Path, meta: dict[str, Any]) -> NumpyMLP:
+    """The actor weights of an SB3 zip, without building the SB3 model."""
+    p = Path(path)
+    if not zipfile.is_zipfile(p):
+        raise ResidualModelError(p, "not a zip file (stable-baselines3 model expected)")
+    try:
+        from stable_baselines3.common.save_util import load_from_zip_file
+
+        data, params, _ = load_from_zip_file(p, device="cpu", print_system_info=False)
+    except ImportError as exc:
+        raise ResidualModelError(p, f"stable-baselines3 is not installed ({exc})") from None
+    except Exception as exc:
+        raise ResidualModelError(p, f"unreadable stable-baselines3 archive: {exc}") from None
+    if not params or "policy" not in params:
+        raise ResidualModelError(p, "no policy weights in the archive")
+    kwargs = (data or {}).get("policy_kwargs", {}) or {}
+    try:
+        actor = actor_mlp(str(meta["algo"]), params["policy"], kwargs.get("activation_fn"))
+    except (ValueError, KeyError) as exc:
+        raise ResidualModelError(p, f"incompatible policy: {exc}") from None
+    if actor.in_dim != feat.SIZE or actor.out_dim != 4:
+        raise ResidualModelError(
+            p, f"incompatible policy: maps {actor.in_dim} -> {actor.out_dim} values, expected "
+               f"{feat.SIZE} -> 4"
+        )
+    return actor
