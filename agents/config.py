@@ -29,6 +29,8 @@ DEFAULT_RATE_DIVIDER = 10
 #: Keys of the YAML files that are ours, not SB3's.
 OWN_KEYS = (
     "horizon_s",  # discount horizon in seconds: gamma = exp(-agent_dt / horizon_s)
+    "tracking_weight",  # env reward weight of |e|^2 (deg^2) in training (default 1)
+    "sync_weight",  # env reward weight of |eps|^2 (deg^2) in training (default 1)
     "reward_scale",  # training reward = reward_scale * mean inner-step env reward (deg^2)
     "reward_clip",  # ... clipped below at -reward_clip
     "init_log_std",  # SAC: log-std layer bias at start (its weights are zeroed)
@@ -63,6 +65,7 @@ class TrainConfig:
     eval_backend: str = "pybullet"
     checkpoint_freq: int = 20_000  # agent steps between checkpoints (0: never)
     progress_bar: bool = True
+    max_wall_s: float | None = None  # stop (and save) after this much wall time
     check_nan: bool = False  # VecCheckNan(raise_exception=True) around the training env
     hyperparameters: dict[str, Any] = dataclasses.field(default_factory=dict)
     command: str = ""

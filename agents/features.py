@@ -25,7 +25,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from delta4_env import observation as L
+from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription
 
 GROUPS: tuple[str, ...] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
@@ -48,7 +48,7 @@ class ResidualFeatures:
         lower = np.broadcast_to(np.asarray(description.joint_lower, dtype=np.float64), (4,))
         upper = np.broadcast_to(np.asarray(description.joint_upper, dtype=np.float64), (4,))
         mid, half = (upper + lower) / 2.0, (upper - lower) / 2.0
-        A = np.zeros((SIZE, L.SIZE))
+        A = np.zeros((SIZE, obs_layout.SIZE))
         b = np.zeros(SIZE)
         eye = np.eye(4)
 
@@ -56,23 +56,23 @@ class ResidualFeatures:
             i = GROUPS.index(group)
             return slice(4 * i, 4 * i + 4)
 
-        A[rows("e"), L.E] = eye * DEG * 10.0
-        A[rows("e_dot"), L.DQ_REF] = eye * DEG / 100.0
-        A[rows("e_dot"), L.DQ] = -eye * DEG / 100.0
-        A[rows("eps"), L.EPS] = eye * DEG * 10.0
-        A[rows("q_ref"), L.Q_REF] = np.diag(1.0 / half)
+        A[rows("e"), obs_layout.E] = eye * DEG * 10.0
+        A[rows("e_dot"), obs_layout.DQ_REF] = eye * DEG / 100.0
+        A[rows("e_dot"), obs_layout.DQ] = -eye * DEG / 100.0
+        A[rows("eps"), obs_layout.EPS] = eye * DEG * 10.0
+        A[rows("q_ref"), obs_layout.Q_REF] = np.diag(1.0 / half)
         b[rows("q_ref")] = -mid / half
-        A[rows("dq_ref"), L.DQ_REF] = eye / 0.5
-        A[rows("ddq_ref"), L.DDQ_REF] = eye / 1.0
+        A[rows("dq_ref"), obs_layout.DQ_REF] = eye / 0.5
+        A[rows("ddq_ref"), obs_layout.DDQ_REF] = eye / 1.0
         self._At = np.ascontiguousarray(A.T)
         self._b = b
         self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(SIZE,), dtype=np.float32)
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != L.SIZE:
+        if obs.shape[-1] != obs_layout.SIZE:
             raise ValueError(
-                f"observation must have {L.SIZE} entries in its last axis, got {obs.shape}"
+                f"observation must have {obs_layout.SIZE} entries in its last axis, got {obs.shape}"
             )
         out = obs @ self._At + self._b
         np.clip(out, -BOUND, BOUND, out=out)

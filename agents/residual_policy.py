@@ -11,6 +11,7 @@ base, alpha, rate_divider, features version, control rate, seed, steps, command)
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -23,7 +24,7 @@ import numpy as np
 
 from agents import features as feat
 from agents.residual_wrapper import check_alpha, check_rate_divider
-from delta4_env import observation as L
+from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription
 from delta4_env.errors import Delta4Error
 
@@ -132,7 +133,7 @@ def actor_mlp(algo: str, state: dict[str, Any], activation_fn: Any = None) -> Nu
         raise ValueError(f"unknown algorithm {algo!r}")
     if not layers:
         raise ValueError(f"no actor layers found for {algo}")
-    for (w0, _), (w1, _) in zip(layers, layers[1:], strict=False):
+    for (w0, _), (w1, _) in itertools.pairwise(layers):
         if w1.shape[1] != w0.shape[0]:
             raise ValueError("actor layer sizes do not chain")
     return NumpyMLP([w for w, _ in layers], [b for _, b in layers], act, out)
@@ -195,12 +196,13 @@ class ResidualPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         obs = np.asarray(observation, dtype=np.float64)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != L.SIZE:
+        if obs.ndim not in (1, 2) or obs.shape[-1] != obs_layout.SIZE:
             raise ValueError(
-                f"observation must have shape ({L.SIZE},) or (n, {L.SIZE}), got {obs.shape}"
+                f"observation must have shape ({obs_layout.SIZE},) or (n, {obs_layout.SIZE}), "
+                f"got {obs.shape}"
             )
         single = obs.ndim == 1
-        batch = obs.reshape(-1, L.SIZE)
+        batch = obs.reshape(-1, obs_layout.SIZE)
         n = batch.shape[0]
         # the base validates observation and episode_start and resets its own rows
         base_action, _ = self.base.predict(observation, episode_start=episode_start)

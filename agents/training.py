@@ -5,7 +5,8 @@ One run writes into its directory ``DIR``:
 - ``config.json``: the :class:`~agents.config.TrainConfig` (``--resume`` checks it);
 - ``tb/``: TensorBoard logs (SB3's, plus ``eval/*``: the paper's metrics);
 - ``eval.csv``: one row per evaluation (agent steps, inner 1 kHz steps, wall time since the
-  start of the run and the part of it spent evaluating, mean and per-joint tracking / synchronization RMSE in deg on the full paper circle);
+  start of the run and the part of it spent evaluating, mean and per-joint tracking /
+  synchronization RMSE in deg on the full paper circle);
 - ``checkpoints/``: periodic ``model_<steps>_steps.zip`` (+ the replay buffer of off-policy
   algorithms), what ``--resume`` continues from;
 - ``final_model.zip`` + ``final_model.json`` (metadata), ``learning_curve.png``.
@@ -81,12 +82,18 @@ def gamma_for(config: TrainConfig, hyper: dict[str, Any], control_dt: float = 1e
     return math.exp(-config.rate_divider * control_dt / horizon)
 
 
+def reward_weights(hyper: dict[str, Any]) -> dict[str, float]:
+    """The env's reward weights for training (YAML ``tracking_weight``, ``sync_weight``)."""
+    return {"tracking": float(hyper.get("tracking_weight", 1.0)),
+            "sync": float(hyper.get("sync_weight", 1.0)), "effort": 0.0}
+
+
 def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
     """The Delta4Track env (or trajectory pool) one training process steps."""
     from delta4_env.env import Delta4TrackEnv
 
     kwargs = {"backend": config.backend, "disturbance": config.disturbance,
-              "duration": config.duration}
+              "duration": config.duration, "reward_weights": reward_weights(config.hyperparameters)}
     if config.random_trajectories <= 0.0:
         return Delta4TrackEnv(trajectory=config.trajectory, **kwargs)
     from agents.trajectories import TrajectoryPoolEnv, random_trajectory
@@ -207,8 +214,21 @@ def evaluate_model(model: Any, config: TrainConfig, env: Any) -> Any:
     return run_episode(env, policy, seed=0)
 
 
-def _callbacks(config: TrainConfig, out: Path, wall_offset: float, n_envs: int) -> list[Any]:
+def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float], n_envs: int
+               ) -> list[Any]:
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+    class PrunedCheckpoints(CheckpointCallback):
+        """SB3's CheckpointCallback keeping only the newest ``keep`` checkpoints (buffers are
+        tens of MB each)."""
+
+        keep = 2
+
+        def _on_step(self) -> bool:
+            result = super()._on_step()
+            if self.n_calls % self.save_freq == 0:
+                _prune_checkpoints(Path(self.save_path), self.keep)
+            return result
 
     class PaperMetrics(BaseCallback):
         """Every ``eval_freq`` agent steps: tracking / sync RMSE on the full paper circle."""
@@ -218,7 +238,7 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: float, n_envs: int) 
             self.next_eval = 0
             self.env = None
             self.start = time.perf_counter()
-            self.eval_wall = 0.0
+            self.eval_wall = wall_offset[1]
 
         def _on_training_start(self) -> None:
             from delta4_env.env import Delta4TrackEnv
@@ -226,16 +246,15 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: float, n_envs: int) 
             self.env = Delta4TrackEnv(trajectory="circle", disturbance=config.disturbance,
                                       backend=config.eval_backend)
             self.start = time.perf_counter()
-            done = set(_csv_steps(out / "eval.csv"))
-            self.next_eval = self.num_timesteps
-            if self.num_timesteps in done:
-                self.next_eval += config.eval_freq
+            self.next_eval = self.num_timesteps + config.eval_freq
+            if config.eval_freq > 0 and self.num_timesteps not in _csv_steps(out / "eval.csv"):
+                self._evaluate()  # step 0: the base controller exactly (zero output layer)
 
         def _evaluate(self) -> None:
             t0 = time.perf_counter()
             result = evaluate_model(self.model, config, self.env)
             self.eval_wall += time.perf_counter() - t0
-            wall = wall_offset + time.perf_counter() - self.start
+            wall = wall_offset[0] + time.perf_counter() - self.start
             row = {
                 "timesteps": self.num_timesteps,
                 "inner_steps": self.num_timesteps * config.rate_divider,
@@ -260,6 +279,10 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: float, n_envs: int) 
                 self._evaluate()
                 while self.next_eval <= self.num_timesteps:
                     self.next_eval += config.eval_freq
+            if config.max_wall_s and time.perf_counter() - self.start + wall_offset[0] > (
+                    config.max_wall_s):
+                print(f"delta4 train: --max-minutes reached at {self.num_timesteps} steps")
+                return False
             return True
 
         def _on_training_end(self) -> None:
@@ -270,12 +293,19 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: float, n_envs: int) 
 
     callbacks: list[Any] = [PaperMetrics()]
     if config.checkpoint_freq > 0:
-        callbacks.append(CheckpointCallback(
+        callbacks.append(PrunedCheckpoints(
             save_freq=max(1, config.checkpoint_freq // n_envs),
             save_path=str(out / "checkpoints"), name_prefix="model",
             save_replay_buffer=config.algo in OFF_POLICY,
         ))
     return callbacks
+
+
+def _prune_checkpoints(folder: Path, keep: int) -> None:
+    found = sorted(int(m.group(1)) for p in folder.iterdir() if (m := CHECKPOINT_RE.match(p.name)))
+    for steps in found[:-keep]:
+        (folder / f"model_{steps}_steps.zip").unlink(missing_ok=True)
+        (folder / f"model_replay_buffer_{steps}_steps.pkl").unlink(missing_ok=True)
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
@@ -387,7 +417,7 @@ def train(config: TrainConfig, resume: bool = False,
     th.set_num_threads(int(hyper.get("torch_threads", 1)))
     venv = make_vec_env(config, hyper)
     tb_dir = out / "tb"
-    wall_offset = 0.0
+    wall_offset = (0.0, 0.0)
     try:
         checkpoint = latest_checkpoint(out) if resume else None
         if checkpoint is not None:
@@ -399,8 +429,9 @@ def train(config: TrainConfig, resume: bool = False,
             if config.algo == "td3":
                 model.action_noise = td3_noise(hyper, venv.num_envs)
             rows = read_csv(out / "eval.csv")
-            wall_offset = max((r["wall_s"] for r in rows if r["timesteps"] <= model.num_timesteps),
-                              default=0.0)
+            done = [r for r in rows if r["timesteps"] <= model.num_timesteps]
+            if done:
+                wall_offset = (done[-1]["wall_s"], done[-1]["eval_wall_s"])
         else:
             if resume:
                 print(f"delta4 train: no checkpoint in {out / 'checkpoints'}, starting afresh")
@@ -419,7 +450,7 @@ def train(config: TrainConfig, resume: bool = False,
             except KeyboardInterrupt:
                 _save_checkpoint(model, out, config)
                 raise
-        wall = wall_offset + time.perf_counter() - start
+        wall = wall_offset[0] + time.perf_counter() - start
         path = save_model(model, out / "final_model.zip", model_metadata(config, model, wall))
     finally:
         venv.close()

@@ -27,7 +27,7 @@ def lissajous(
     center: Sequence[float], amplitude: Sequence[float], cycles: Sequence[int],
     phase: Sequence[float], period: float, name: str = "lissajous",
 ) -> Trajectory:
-    """x_i(t) = c_i + A_i sin(2 pi n_i t / T + phi_i) for i in (X, Y, Z, theta), exact derivatives."""
+    """x_i(t) = c_i + A_i sin(2 pi n_i t / T + phi_i), i in (X, Y, Z, theta); exact derivatives."""
     c, a = np.asarray(center, float), np.asarray(amplitude, float)
     w = 2.0 * math.pi * np.asarray(cycles, float) / period
     ph = np.asarray(phase, float)

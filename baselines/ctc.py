@@ -39,7 +39,7 @@ class CTC(Controller):
         *,
         dt: float = 1e-3,
         description: RobotDescription | None = None,
-        natural_frequency: float = 40.0,
+        natural_frequency: float = 150.0,
         damping: float = 1.0,
         model_error: float = 0.0,
     ) -> None:

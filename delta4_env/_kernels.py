@@ -244,3 +244,16 @@ def sense(
     for j in range(4):
         a2 += clipped[j] * clipped[j]
     return obs, e, eps, e2, eps2, a2, qm, dqm, code, joint
+
+
+def warm_up() -> None:
+    """Load (or compile) every step kernel now, not inside the first control period.
+
+    Loading a cached numba kernel takes ~10-50 ms on first call: on hardware that alone trips the
+    MCU's 5 ms watchdog between ``reset()`` and the first ``step()``.
+    """
+    z4 = np.zeros(4)
+    z28 = np.zeros(28, dtype=np.float32)
+    command(z4, 1.0, -1, 1.0, z4, z4, 1.0, -1.0, 1.0, 1.0)
+    sense(z4, z4, z4, z4, 0.0, z4, 0.0, np.zeros(12), z28 - 1, z28 + 1, 0.0, 1.0, -1.0, 1.0, z4)
+    joint_loss_torque(z4, z4, z4, z4, 1.0, z4, 0.0, z4)

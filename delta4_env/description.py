@@ -8,6 +8,7 @@ Invalid values are refused at load time with a message naming the field.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from importlib import resources
@@ -62,22 +63,24 @@ class RobotDescription:
     viscous_friction: tuple[float, float, float, float]
 
     # ---- derived quantities -------------------------------------------------------------
-    @property
+    # Derived arrays are computed once per description (read-only: kinematics calls them in
+    # every evaluation, and a fresh np.stack each time dominated its cost).
+    @functools.cached_property
     def radial(self) -> np.ndarray:
         """Unit radial vectors r_i (4, 3) at each arm azimuth."""
         a = np.asarray(self.arm_azimuths)
-        return np.stack([np.cos(a), np.sin(a), np.zeros(4)], axis=1)
+        return _frozen(np.stack([np.cos(a), np.sin(a), np.zeros(4)], axis=1))
 
-    @property
+    @functools.cached_property
     def tangent(self) -> np.ndarray:
         """Unit motor-axis vectors u_i (4, 3); rotating about u_i by q > 0 lowers the arm."""
         a = np.asarray(self.arm_azimuths)
-        return np.stack([-np.sin(a), np.cos(a), np.zeros(4)], axis=1)
+        return _frozen(np.stack([-np.sin(a), np.cos(a), np.zeros(4)], axis=1))
 
-    @property
+    @functools.cached_property
     def base_points(self) -> np.ndarray:
         """Motor-axis centres B_i (4, 3)."""
-        return self.base_radius * self.radial
+        return _frozen(self.base_radius * self.radial)
 
     @property
     def encoder_resolution(self) -> float:
@@ -89,6 +92,11 @@ class RobotDescription:
         new = dataclasses.replace(self, **changes)
         validate(new)
         return new
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _positive(data: dict[str, Any], section: str, key: str) -> float:

@@ -33,6 +33,7 @@ from delta4_env._kernels import (
     TERM_NONFINITE,
     command,
     sense,
+    warm_up,
 )
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
 from delta4_env.description import RobotDescription
@@ -125,6 +126,7 @@ class Delta4TrackEnv(gym.Env):
         if self._human_window:
             options["gui"] = True
         self.backend_name = backend
+        warm_up()  # kernels loaded before any backend exists (a real rig's watchdog is 5 ms)
         self.backend: Backend = make_backend(backend, self.plant, self.dt, substeps, **options)
         self._build_spaces()
         # Per-episode constants, so that step() only indexes arrays.

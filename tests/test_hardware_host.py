@@ -208,13 +208,23 @@ def test_safety_layer_limits_the_command(rig: Rig) -> None:
 
 
 def test_reset_cannot_teleport(rig: Rig) -> None:
-    host = rig.connect(reset_tolerance=0.02)
+    host = rig.connect(reset_tolerance=0.02, approach_speed=None)
     q_now = rig.plant.joint_state()[0]
     with pytest.raises(BackendError, match="cannot teleport"):
         host.reset(q_now + 0.1, np.zeros(4), np.zeros(4))
     assert host.state == L.INACTIVE
     host.reset(q_now + 0.01, np.zeros(4), np.zeros(4))
     assert host.state == L.ACTIVE
+
+
+def test_reset_approaches_the_start_pose_under_closed_loop(rig: Rig) -> None:
+    host = rig.connect(reset_tolerance=0.02)
+    q_now = rig.plant.joint_state()[0]
+    target = q_now + np.array([0.1, -0.05, 0.08, 0.0])
+    host.reset(target, np.zeros(4), np.zeros(4))
+    assert host.state == L.ACTIVE
+    q, _ = host.joint_state()
+    assert np.max(np.abs(q - target)) < 0.02
 
 
 def test_other_faults_need_an_explicit_acknowledge(rig: Rig) -> None:
@@ -418,12 +428,13 @@ def test_with_pybullet_plant() -> None:
     try:
         q_home = plant.joint_state()[0]
         host.reset(q_home, np.zeros(4), np.asarray(DESC.home_pose))
+        steps0 = emu.stats().plant_steps  # the arms sag while idle: reset may approach first
         g = np.zeros(4)
         for _ in range(400):  # PD + integral on gravity around the home pose
             q, dq = host.joint_state()
             g += 0.5 * (q_home - q)
             host.step(np.clip(30.0 * (q_home - q) - 1.0 * dq + g, -3.0, 3.0))
-        assert host.state == L.ACTIVE and emu.stats().plant_steps == 400
+        assert host.state == L.ACTIVE and emu.stats().plant_steps == steps0 + 400
         assert np.abs(plant.joint_state()[0] - q_home).max() < 0.1
     finally:
         host.close()

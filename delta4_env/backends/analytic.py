@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import math
 import os
 
@@ -85,6 +86,7 @@ class LumpedModel:
         return self.half_masses[0] + self.half_masses[1]
 
 
+@functools.lru_cache(maxsize=64)
 def lumped_model(desc: RobotDescription) -> LumpedModel:
     """Arm inertia, arm gravity coefficient and platform mass matrix M_x of eq (5)."""
     L1 = desc.upper_arm_length

@@ -40,6 +40,11 @@ def add_env_arguments(parser: argparse.ArgumentParser, trajectory: bool = True) 
         "--backend", default=DEFAULT_BACKEND, help="pybullet (default), analytic or serial:PORT"
     )
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    parser.add_argument(
+        "--clear-estop", action="store_true",
+        help="serial backend: clear a latched e-stop before the episode (you confirm the rig "
+        "is safe; every session ends with an e-stop)",
+    )
     add_description_argument(parser)
 
 
@@ -62,6 +67,8 @@ def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "backend": args.backend,
         "description": args.description,
     }
+    if str(args.backend).startswith("serial:") and getattr(args, "clear_estop", False):
+        kwargs["backend_options"] = {"clear_estop": True}
     if hasattr(args, "trajectory"):
         kwargs["trajectory"] = args.trajectory
         kwargs["duration"] = args.duration

@@ -55,6 +55,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="agent steps between checkpoints (0: none)")
     p.add_argument("--hyperparameters", default=None, metavar="YAML",
                    help="hyperparameter file (default agents/data/<algo>.yaml)")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop after this much wall time and save the model (shared machines)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -69,11 +71,11 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend, eval_backend=args.eval_backend, disturbance=args.disturbance,
         random_trajectories=args.random_trajectories, eval_freq=args.eval_freq,
         checkpoint_freq=args.checkpoint_freq, progress_bar=not args.no_progress,
+        max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
         command="delta4 train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if len(sys.argv) > 1 and sys.argv[1] == "train" else "",
     )
     import baselines
-
     from delta4_env.cli.common import load_plugins
 
     load_plugins()

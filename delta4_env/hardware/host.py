@@ -101,6 +101,8 @@ class SerialBackend(Backend):
         *,
         baudrate: int = 2_000_000,
         reset_tolerance: float | None = 0.05,
+        approach_speed: float | None = 0.3,
+        clear_estop: bool = False,
         torque_scale: float = 1.0,
         reply_timeout: float | None = None,
         handshake_timeout: float = 1.0,
@@ -115,6 +117,10 @@ class SerialBackend(Backend):
         self.description = description
         self.timeout = float(timeout)
         self.reset_tolerance = reset_tolerance
+        if approach_speed is not None and not (math.isfinite(approach_speed) and approach_speed > 0):
+            raise ValueError(f"approach_speed must be > 0 rad/s or None, got {approach_speed!r}")
+        self.approach_speed = approach_speed
+        self._clear_estop_at_reset = bool(clear_estop)
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
         self.busy_wait = bool(busy_wait)
@@ -331,9 +337,20 @@ class SerialBackend(Backend):
         self.configure()
         was_active = self._state == Lifecycle.ACTIVE
         st = self._poll()
+        if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP and not was_active:
+            self.clear_estop()  # the operator said the rig is safe (--clear-estop), once
+            self._clear_estop_at_reset = False
+            st = self._poll()
         if self.reset_tolerance is not None:
             q = np.asarray(q, dtype=float)
             gap = np.abs(self._q - q)
+            if np.any(gap > self.reset_tolerance) and self.approach_speed is not None:
+                if was_active and st.mcu_state != McuState.ENABLED:
+                    self._state = Lifecycle.INACTIVE
+                if self._state != Lifecycle.ACTIVE:
+                    self.activate()
+                self.approach(q)
+                gap = np.abs(self._q - q)
             if np.any(gap > self.reset_tolerance):
                 if was_active:
                     self.deactivate()
@@ -348,6 +365,30 @@ class SerialBackend(Backend):
             self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
         self.activate()
         self.clock.restart()
+
+    def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
+        """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``.
+
+        A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
+        every command goes through :meth:`step` (safety layer, timing, watchdog). This is how a
+        real rig reaches an episode's start: it cannot be placed there.
+        """
+        q_target = np.asarray(q_target, dtype=float)
+        if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
+            raise ValueError(f"approach target must be 4 finite angles, got {q_target!r}")
+        speed = self.approach_speed or 0.3
+        q0 = self._q.copy()
+        duration = max(0.2, float(np.max(np.abs(q_target - q0))) / speed)
+        dt = self.control_dt
+        kp, kd, ki = 60.0, 1.5, 300.0  # N*m/rad, N*m*s/rad, N*m/(rad*s): gentle, gravity via I
+        integral = np.zeros(4)
+        steps = int(round((duration + settle) / dt))
+        for k in range(steps):
+            s = min(1.0, k * dt / duration)
+            blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
+            error = q0 + blend * (q_target - q0) - self._q
+            integral = np.clip(integral + error * dt, -0.01, 0.01)
+            self.step(kp * error - kd * self._dq + ki * integral)
 
     def step(self, tau: np.ndarray) -> None:
         """Send ``tau`` (N*m) at the next period boundary; the joint state is the MCU's reply.
