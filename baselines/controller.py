@@ -32,6 +32,7 @@ import numpy as np
 
 from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription, load
+from delta4_env.evaluation import Predictor
 
 TimeUnit = Literal["sample", "second"]
 TIME_UNITS: tuple[str, ...] = ("sample", "second")
@@ -73,16 +74,8 @@ class PlainErrors(ErrorSource):
 
 
 @runtime_checkable
-class Policy(Protocol):
+class Policy(Predictor, Protocol):
     """What the registry hands out: a stable-baselines3-style predictor with a reset."""
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]: ...
 
     def reset(self) -> None: ...
 

@@ -54,16 +54,22 @@ class CTC(Controller):
         self.model_error = float(model_error)
         d = self.description
         scale = 1.0 + self.model_error
-        self.model = d.with_changes(
-            upper_arm_mass=d.upper_arm_mass * scale,
-            rod_mass=d.rod_mass * scale,
-            platform_half_mass=d.platform_half_mass * scale,
-            payload_mass=d.payload_mass * scale,
-            rotor_inertia=d.rotor_inertia * scale,
-        ) if self.model_error else d
+        self.model = (
+            d.with_changes(
+                upper_arm_mass=d.upper_arm_mass * scale,
+                rod_mass=d.rod_mass * scale,
+                platform_half_mass=d.platform_half_mass * scale,
+                payload_mass=d.payload_mass * scale,
+                rotor_inertia=d.rotor_inertia * scale,
+            )
+            if self.model_error
+            else d
+        )
         self._volts_per_nm = d.command_full_scale_volts / d.command_full_scale_torque
 
-    def _law(self, sig: ErrorSignals, ddq_d: np.ndarray, dt: float, state: Mapping[str, np.ndarray]):
+    def _law(
+        self, sig: ErrorSignals, ddq_d: np.ndarray, dt: float, state: Mapping[str, np.ndarray]
+    ):
         raise NotImplementedError  # CTC needs q and q_dot: see _advance
 
     def _advance(self, arrays, dt: float, state: Mapping[str, np.ndarray]):
@@ -74,7 +80,9 @@ class CTC(Controller):
         try:
             pose, _ = kinematics.forward(self.model, q, pose)
         except KinematicsError as exc:
-            raise ValueError(f"CTC: no platform pose for the measured joint angles ({exc})") from None
+            raise ValueError(
+                f"CTC: no platform pose for the measured joint angles ({exc})"
+            ) from None
         a = ddq_ref + self.kp * (q_ref - q) + self.kd * (dq_ref - dq)
         tau = inverse_dynamics(self.model, q, dq, a, pose)
         return tau * self._volts_per_nm, {"pose": pose}

@@ -208,8 +208,20 @@ class Delta4TrackEnv(gym.Env):
         q, dq = self.backend.joint_state()
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, _, _, _, self._q_meas, self._dq_meas, _, _ = sense(
-            q, dq, q_noise, dq_noise, self._resolution, q, 0.0, self._ref_block[0],
-            self._obs_low, self._obs_high, 0.0, self._closure_limit, self._lower, self._upper,
+            q,
+            dq,
+            q_noise,
+            dq_noise,
+            self._resolution,
+            q,
+            0.0,
+            self._ref_block[0],
+            self._obs_low,
+            self._obs_high,
+            0.0,
+            self._closure_limit,
+            self._lower,
+            self._upper,
             self._zeros,
         )
         info = {
@@ -237,7 +249,12 @@ class Delta4TrackEnv(gym.Env):
         t = self._t
         fault_joint = self._fault_joint if t >= self._fault_start else -1
         clipped, tau, status, flags = command(
-            a, self._peak, fault_joint, self._fault_scale, self._q_meas, self._dq_meas,
+            a,
+            self._peak,
+            fault_joint,
+            self._fault_scale,
+            self._q_meas,
+            self._dq_meas,
             *self._safety_args,
         )
         if status == STATUS_NONFINITE:
@@ -253,9 +270,20 @@ class Delta4TrackEnv(gym.Env):
         closure = backend.closure_error()
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, e2, eps2, a2, q_meas, dq_meas, code, joint = sense(
-            q, dq, q_noise, dq_noise, self._resolution, self._q_meas,
-            self._diff_dt, self._ref_block[k], self._obs_low, self._obs_high,
-            0.0 if closure is None else closure, self._closure_limit, self._lower, self._upper,
+            q,
+            dq,
+            q_noise,
+            dq_noise,
+            self._resolution,
+            self._q_meas,
+            self._diff_dt,
+            self._ref_block[k],
+            self._obs_low,
+            self._obs_high,
+            0.0 if closure is None else closure,
+            self._closure_limit,
+            self._lower,
+            self._upper,
             clipped,
         )
         self._q_meas, self._dq_meas = q_meas, dq_meas
@@ -298,9 +326,14 @@ class Delta4TrackEnv(gym.Env):
         self._k += 1
         self._t = self._k * self.dt
         obs = np.clip(np.zeros(28, dtype=np.float32), self._obs_low, self._obs_high)
-        info = {"t": self._t, "termination_reason": reason, "torque": tau,
-                "tracking_error": np.full(4, np.nan), "sync_error": np.full(4, np.nan),
-                "closure_error_m": None}
+        info = {
+            "t": self._t,
+            "termination_reason": reason,
+            "torque": tau,
+            "tracking_error": np.full(4, np.nan),
+            "sync_error": np.full(4, np.nan),
+            "closure_error_m": None,
+        }
         return obs, -1e12, True, False, info
 
     def _reason(self, code: int, joint: int, q: np.ndarray, closure: float | None) -> str:

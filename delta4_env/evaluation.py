@@ -13,12 +13,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 
+@runtime_checkable
 class Predictor(Protocol):
+    """Anything that acts: the stable-baselines3 predictor shape (``PolicyPredictor``)."""
+
     def predict(
         self,
         observation: np.ndarray,

@@ -120,3 +120,23 @@ def test_open_loop_responses_agree(
             assert pb.closure_error() < 1e-4
     finally:
         pb.close()
+
+
+def test_ssmc_tracking_on_the_circle_agrees_within_15_percent():
+    """SSMC on the full paper circle, disturbances off: PyBullet vs the analytic model."""
+    import baselines
+    from delta4_env.env import Delta4TrackEnv
+    from delta4_env.evaluation import run_episode
+
+    rmse = {}
+    for backend in ("pybullet", "analytic"):
+        env = Delta4TrackEnv(backend=backend, disturbance="none")
+        try:
+            result = run_episode(env, baselines.make("ssmc", dt=env.dt), seed=0)
+        finally:
+            env.close()
+        assert not result.terminated
+        rmse[backend] = np.asarray(result.tracking_rmse_deg)
+    gap = np.abs(rmse["analytic"] - rmse["pybullet"]) / rmse["pybullet"]
+    print(f"SSMC tracking RMSE (deg) pybullet {rmse['pybullet']}, analytic {rmse['analytic']}")
+    assert gap.max() < 0.15

@@ -41,7 +41,8 @@ def add_env_arguments(parser: argparse.ArgumentParser, trajectory: bool = True) 
     )
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     parser.add_argument(
-        "--clear-estop", action="store_true",
+        "--clear-estop",
+        action="store_true",
         help="serial backend: clear a latched e-stop before the episode (you confirm the rig "
         "is safe; every session ends with an e-stop)",
     )

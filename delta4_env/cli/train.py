@@ -27,36 +27,80 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a residual RL policy on top of a classical controller")
     p.add_argument("--base", default="ssmc", help="base controller (default %(default)s)")
     p.add_argument("--algo", choices=ALGOS, default="sac", help="SB3 algorithm (default sac)")
-    p.add_argument("--steps", type=int, default=d.steps,
-                   help="agent steps over all envs (default %(default)s)")
+    p.add_argument(
+        "--steps", type=int, default=d.steps, help="agent steps over all envs (default %(default)s)"
+    )
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its latest checkpoint")
-    p.add_argument("--backend", default=DEFAULT_BACKEND,
-                   help="training simulator: pybullet (default) or analytic (evaluations always "
-                        "use --eval-backend)")
-    p.add_argument("--eval-backend", default="pybullet",
-                   help="backend of the periodic evaluations (default %(default)s)")
-    p.add_argument("--n-envs", type=int, default=None,
-                   help="parallel env processes (default: CPU count; 1 = in-process)")
-    p.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
-                   help="residual authority, normalized torque (default %(default)s)")
-    p.add_argument("--rate-divider", type=int, default=DEFAULT_RATE_DIVIDER,
-                   help="hold each residual for K 1 kHz steps (default %(default)s)")
-    p.add_argument("--disturbance", default=dist_mod.DEFAULT_PRESET,
-                   help="disturbance preset (default %(default)s)")
-    p.add_argument("--random-trajectories", type=float, default=d.random_trajectories,
-                   metavar="P", help="probability that a training episode follows a random "
-                   "trajectory instead of the circle (default %(default)s)")
-    p.add_argument("--eval-freq", type=int, default=d.eval_freq,
-                   help="agent steps between evaluations on the paper circle (0: none)")
-    p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq,
-                   help="agent steps between checkpoints (0: none)")
-    p.add_argument("--hyperparameters", default=None, metavar="YAML",
-                   help="hyperparameter file (default agents/data/<algo>.yaml)")
-    p.add_argument("--max-minutes", type=float, default=None,
-                   help="stop after this much wall time and save the model (shared machines)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its latest checkpoint"
+    )
+    p.add_argument(
+        "--backend",
+        default=DEFAULT_BACKEND,
+        help="training simulator: pybullet (default) or analytic (evaluations always "
+        "use --eval-backend)",
+    )
+    p.add_argument(
+        "--eval-backend",
+        default="pybullet",
+        help="backend of the periodic evaluations (default %(default)s)",
+    )
+    p.add_argument(
+        "--n-envs",
+        type=int,
+        default=None,
+        help="parallel env processes (default: CPU count; 1 = in-process)",
+    )
+    p.add_argument(
+        "--alpha",
+        type=float,
+        default=DEFAULT_ALPHA,
+        help="residual authority, normalized torque (default %(default)s)",
+    )
+    p.add_argument(
+        "--rate-divider",
+        type=int,
+        default=DEFAULT_RATE_DIVIDER,
+        help="hold each residual for K 1 kHz steps (default %(default)s)",
+    )
+    p.add_argument(
+        "--disturbance",
+        default=dist_mod.DEFAULT_PRESET,
+        help="disturbance preset (default %(default)s)",
+    )
+    p.add_argument(
+        "--random-trajectories",
+        type=float,
+        default=d.random_trajectories,
+        metavar="P",
+        help="probability that a training episode follows a random "
+        "trajectory instead of the circle (default %(default)s)",
+    )
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=d.eval_freq,
+        help="agent steps between evaluations on the paper circle (0: none)",
+    )
+    p.add_argument(
+        "--checkpoint-freq",
+        type=int,
+        default=d.checkpoint_freq,
+        help="agent steps between checkpoints (0: none)",
+    )
+    p.add_argument(
+        "--hyperparameters",
+        default=None,
+        metavar="YAML",
+        help="hyperparameter file (default agents/data/<algo>.yaml)",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="stop after this much wall time and save the model (shared machines)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -66,14 +110,25 @@ def run(args: argparse.Namespace) -> int:
     from agents.training import train
 
     config = TrainConfig(
-        out=args.out, algo=args.algo, base=args.base, steps=args.steps, seed=args.seed,
-        alpha=args.alpha, rate_divider=args.rate_divider, n_envs=args.n_envs,
-        backend=args.backend, eval_backend=args.eval_backend, disturbance=args.disturbance,
-        random_trajectories=args.random_trajectories, eval_freq=args.eval_freq,
-        checkpoint_freq=args.checkpoint_freq, progress_bar=not args.no_progress,
+        out=args.out,
+        algo=args.algo,
+        base=args.base,
+        steps=args.steps,
+        seed=args.seed,
+        alpha=args.alpha,
+        rate_divider=args.rate_divider,
+        n_envs=args.n_envs,
+        backend=args.backend,
+        eval_backend=args.eval_backend,
+        disturbance=args.disturbance,
+        random_trajectories=args.random_trajectories,
+        eval_freq=args.eval_freq,
+        checkpoint_freq=args.checkpoint_freq,
+        progress_bar=not args.no_progress,
         max_wall_s=None if args.max_minutes is None else 60.0 * args.max_minutes,
         command="delta4 train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-        if len(sys.argv) > 1 and sys.argv[1] == "train" else "",
+        if len(sys.argv) > 1 and sys.argv[1] == "train"
+        else "",
     )
     import baselines
     from delta4_env.cli.common import load_plugins
@@ -83,11 +138,15 @@ def run(args: argparse.Namespace) -> int:
     dist_mod.preset(args.disturbance)
     result = train(config, resume=args.resume, hyperparameter_file=args.hyperparameters)
     last = result.evaluations[-1] if result.evaluations else None
-    print(f"delta4 train: {result.timesteps} agent steps in {result.wall_s:.0f} s -> "
-          f"{result.model_path}")
+    print(
+        f"delta4 train: {result.timesteps} agent steps in {result.wall_s:.0f} s -> "
+        f"{result.model_path}"
+    )
     if last:
         first = result.evaluations[0]
-        print(f"paper circle: tracking RMSE {first['tracking_rmse_deg']:.4f} -> "
-              f"{last['tracking_rmse_deg']:.4f} deg, sync {first['sync_rmse_deg']:.4f} -> "
-              f"{last['sync_rmse_deg']:.4f} deg (first -> last evaluation)")
+        print(
+            f"paper circle: tracking RMSE {first['tracking_rmse_deg']:.4f} -> "
+            f"{last['tracking_rmse_deg']:.4f} deg, sync {first['sync_rmse_deg']:.4f} -> "
+            f"{last['sync_rmse_deg']:.4f} deg (first -> last evaluation)"
+        )
     return 0

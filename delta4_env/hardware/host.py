@@ -117,7 +117,9 @@ class SerialBackend(Backend):
         self.description = description
         self.timeout = float(timeout)
         self.reset_tolerance = reset_tolerance
-        if approach_speed is not None and not (math.isfinite(approach_speed) and approach_speed > 0):
+        if approach_speed is not None and not (
+            math.isfinite(approach_speed) and approach_speed > 0
+        ):
             raise ValueError(f"approach_speed must be > 0 rad/s or None, got {approach_speed!r}")
         self.approach_speed = approach_speed
         self._clear_estop_at_reset = bool(clear_estop)
@@ -382,7 +384,7 @@ class SerialBackend(Backend):
         dt = self.control_dt
         kp, kd, ki = 60.0, 1.5, 300.0  # N*m/rad, N*m*s/rad, N*m/(rad*s): gentle, gravity via I
         integral = np.zeros(4)
-        steps = int(round((duration + settle) / dt))
+        steps = round((duration + settle) / dt)
         for k in range(steps):
             s = min(1.0, k * dt / duration)
             blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
