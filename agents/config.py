@@ -61,6 +61,7 @@ class TrainConfig:
     duration: float | None = None  # s per training episode; None: one trajectory period
     random_trajectories: float = 0.0  # probability that an episode uses a random trajectory
     random_pool: int = 8  # how many random trajectories per env process
+    features: tuple[str, ...] | list[str] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
     eval_freq: int = 20_000  # agent steps between evaluations (0: never)
     eval_backend: str = "pybullet"
     checkpoint_freq: int = 20_000  # agent steps between checkpoints (0: never)
@@ -86,6 +87,12 @@ class TrainConfig:
                 f"--random-trajectories must be a probability in [0, 1], "
                 f"got {self.random_trajectories!r}"
             )
+        from agents.features import check_groups
+
+        try:
+            self.features = list(check_groups(self.features))
+        except ValueError as exc:
+            raise ConfigError(f"--features: {exc}") from None
         return self
 
     def to_json(self) -> dict[str, Any]:

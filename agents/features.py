@@ -29,6 +29,8 @@ from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription
 
 GROUPS: tuple[str, ...] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
+#: The reference only: a pure feed-forward residual (no feedback through the residual).
+REFERENCE: tuple[str, ...] = ("q_ref", "dq_ref", "ddq_ref")
 SIZE = 4 * len(GROUPS)
 BOUND = 10.0
 #: Bumped whenever the map changes: a model trained on another version is refused.
@@ -37,14 +39,32 @@ VERSION = 1
 DEG = math.degrees(1.0)
 
 
+def check_groups(groups: object) -> tuple[str, ...]:
+    """A non-empty subset of :data:`GROUPS`, kept in the order of :data:`GROUPS`."""
+    if isinstance(groups, str):
+        groups = tuple(g.strip() for g in groups.split(",") if g.strip())
+    try:
+        chosen = tuple(groups)  # type: ignore[arg-type]
+    except TypeError:
+        raise ValueError(f"feature groups must be a list of names, got {groups!r}") from None
+    unknown = [g for g in chosen if g not in GROUPS]
+    if unknown or not chosen:
+        raise ValueError(f"feature groups must be a non-empty subset of {', '.join(GROUPS)}, "
+                         f"got {list(chosen)}")
+    return tuple(g for g in GROUPS if g in chosen)
+
+
 class ResidualFeatures:
-    """``features(obs)`` for one env observation (28,) or a batch (n, 28) -> float32 (.., 24)."""
+    """``features(obs)`` for one env observation (28,) or a batch (n, 28) -> float32 (.., 4 G).
+
+    ``groups``: which of :data:`GROUPS` the residual sees (default: all, 24 values).
+    """
 
     version = VERSION
-    size = SIZE
-    groups = GROUPS
 
-    def __init__(self, description: RobotDescription) -> None:
+    def __init__(self, description: RobotDescription, groups: object = GROUPS) -> None:
+        self.groups = check_groups(groups)
+        self.size = 4 * len(self.groups)
         lower = np.broadcast_to(np.asarray(description.joint_lower, dtype=np.float64), (4,))
         upper = np.broadcast_to(np.asarray(description.joint_upper, dtype=np.float64), (4,))
         mid, half = (upper + lower) / 2.0, (upper - lower) / 2.0
@@ -64,9 +84,12 @@ class ResidualFeatures:
         b[rows("q_ref")] = -mid / half
         A[rows("dq_ref"), obs_layout.DQ_REF] = eye / 0.5
         A[rows("ddq_ref"), obs_layout.DDQ_REF] = eye / 1.0
-        self._At = np.ascontiguousarray(A.T)
-        self._b = b
-        self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(SIZE,), dtype=np.float32)
+        keep = np.concatenate([np.arange(4 * GROUPS.index(g), 4 * GROUPS.index(g) + 4)
+                               for g in self.groups])
+        self._At = np.ascontiguousarray(A[keep].T)
+        self._b = b[keep]
+        self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(self.size,),
+                                                dtype=np.float32)
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float64)
@@ -79,4 +102,4 @@ class ResidualFeatures:
         return out.astype(np.float32)
 
     def names(self) -> list[str]:
-        return [f"{g}[{j + 1}]" for g in GROUPS for j in range(4)]
+        return [f"{g}[{j + 1}]" for g in self.groups for j in range(4)]

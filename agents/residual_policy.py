@@ -24,12 +24,10 @@ import numpy as np
 
 from agents import features as feat
 from agents.residual_wrapper import check_alpha, check_rate_divider
-from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription
 from delta4_env.errors import Delta4Error
 
 FORMAT = "delta4-residual/1"
-_ACTIVATIONS = ("relu", "tanh", "elu", "leakyrelu", "silu")
 
 
 class ResidualModelError(Delta4Error, ValueError):
@@ -47,18 +45,24 @@ def metadata_path(path: str | Path) -> Path:
     return p.with_suffix(".json") if p.suffix == ".zip" else p.with_name(p.name + ".json")
 
 
-def _activation(name: str, x: np.ndarray) -> np.ndarray:
-    if name == "relu":
-        return np.maximum(x, 0.0)
-    if name == "tanh":
-        return np.tanh(x)
-    if name == "elu":
-        return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
-    if name == "leakyrelu":
-        return np.where(x > 0, x, 0.01 * x)
-    if name == "silu":
-        return x / (1.0 + np.exp(-x))
-    raise ValueError(f"unsupported activation {name!r}")
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0, out=x)
+
+
+def _elu(x: np.ndarray) -> np.ndarray:
+    return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+
+
+def _leaky_relu(x: np.ndarray) -> np.ndarray:
+    return np.where(x > 0, x, 0.01 * x)
+
+
+def _silu(x: np.ndarray) -> np.ndarray:
+    return x / (1.0 + np.exp(-x))
+
+
+_ACTIVATION_FNS = {"relu": _relu, "tanh": np.tanh, "elu": _elu, "leakyrelu": _leaky_relu,
+                   "silu": _silu}
 
 
 @dataclass
@@ -71,7 +75,12 @@ class NumpyMLP:
     output: str
 
     def __post_init__(self) -> None:
-        self._wt = [np.ascontiguousarray(w.T) for w in self.weights]
+        if self.activation not in _ACTIVATION_FNS:
+            raise ValueError(f"unsupported activation {self.activation!r}")
+        self._act = _ACTIVATION_FNS[self.activation]
+        self._hidden = [(np.ascontiguousarray(w.T), b)
+                        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True)]
+        self._last = (np.ascontiguousarray(self.weights[-1].T), self.biases[-1])
 
     @property
     def in_dim(self) -> int:
@@ -83,19 +92,19 @@ class NumpyMLP:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = np.asarray(x, dtype=np.float64)
-        last = len(self._wt) - 1
-        for i, (wt, b) in enumerate(zip(self._wt, self.biases, strict=True)):
-            h = h @ wt + b
-            if i < last:
-                h = _activation(self.activation, h)
-        return np.tanh(h) if self.output == "tanh" else np.clip(h, -1.0, 1.0)
+        act = self._act
+        for wt, b in self._hidden:
+            h = act(h @ wt + b)
+        wt, b = self._last
+        h = h @ wt + b
+        return np.tanh(h, out=h) if self.output == "tanh" else np.clip(h, -1.0, 1.0, out=h)
 
 
 def _activation_name(fn: Any, default: str) -> str:
     if fn is None:
         return default
     name = getattr(fn, "__name__", type(fn).__name__).lower()
-    if name not in _ACTIVATIONS:
+    if name not in _ACTIVATION_FNS:
         raise ValueError(f"unsupported activation function {name!r}")
     return name
 
@@ -164,25 +173,24 @@ class ResidualPolicy:
         rate_divider: int,
         description: RobotDescription,
         metadata: dict[str, Any] | None = None,
+        features: object = feat.GROUPS,
     ) -> None:
         self.base = base
         self.actor = actor
         self.alpha = check_alpha(alpha)
         self.rate_divider = check_rate_divider(rate_divider)
-        self.features = feat.ResidualFeatures(description)
+        self.features = feat.ResidualFeatures(description, features)
         if actor.in_dim != self.features.size or actor.out_dim != 4:
             raise ValueError(
                 f"actor maps {actor.in_dim} -> {actor.out_dim} values, expected "
                 f"{self.features.size} -> 4"
             )
         self.metadata = dict(metadata or {})
-        self._count = np.zeros(1, dtype=np.int64)
-        self._residual = np.zeros((1, 4))
+        self.reset_counters(1)
 
     def reset(self) -> None:
         self.base.reset()
-        self._count = np.zeros(1, dtype=np.int64)
-        self._residual = np.zeros((1, 4))
+        self.reset_counters(1)
 
     def residual(self, observation: np.ndarray) -> np.ndarray:
         """The actor's residual in [-1, 1]^4 for env observation(s) (no holding, no state)."""
@@ -195,34 +203,34 @@ class ResidualPolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float64)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != obs_layout.SIZE:
-            raise ValueError(
-                f"observation must have shape ({obs_layout.SIZE},) or (n, {obs_layout.SIZE}), "
-                f"got {obs.shape}"
-            )
-        single = obs.ndim == 1
-        batch = obs.reshape(-1, obs_layout.SIZE)
-        n = batch.shape[0]
         # the base validates observation and episode_start and resets its own rows
         base_action, _ = self.base.predict(observation, episode_start=episode_start)
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim == 1:  # the 1 kHz loop's case, kept lean
+            if self._count.shape[0] != 1:
+                self.reset_counters(1)
+            if episode_start is not None and np.asarray(episode_start).reshape(-1)[0]:
+                self._count[0] = 0
+            if self._count[0] % self.rate_divider == 0:
+                self._offset = self.alpha * self.actor(self.features(obs))
+            self._count[0] += 1
+            applied = np.asarray(base_action, dtype=np.float64) + self._offset
+            return np.clip(applied, -1.0, 1.0, out=applied).astype(np.float32), state
+        n = obs.shape[0]
         if self._count.shape[0] != n:
-            self._count = np.zeros(n, dtype=np.int64)
-            self._residual = np.zeros((n, 4))
+            self.reset_counters(n)
         if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(n)
-            self._count[starts] = 0
+            self._count[np.asarray(episode_start, dtype=bool).reshape(n)] = 0
         due = self._count % self.rate_divider == 0
-        if due.all():
-            self._residual = self.actor(self.features(batch))
-        elif due.any():
-            self._residual[due] = self.actor(self.features(batch[due]))
+        if due.any():
+            self._offset[due] = self.alpha * self.actor(self.features(obs[due]))
         self._count += 1
-        applied = np.clip(
-            np.asarray(base_action, dtype=np.float64).reshape(n, 4) + self.alpha * self._residual,
-            -1.0, 1.0,
-        ).astype(np.float32)
-        return (applied[0] if single else applied), state
+        applied = np.asarray(base_action, dtype=np.float64) + self._offset
+        return np.clip(applied, -1.0, 1.0, out=applied).astype(np.float32), state
+
+    def reset_counters(self, n: int) -> None:
+        self._count = np.zeros(n, dtype=np.int64)
+        self._offset = np.zeros((n, 4)) if n > 1 else np.zeros(4)
 
     # ---- construction -------------------------------------------------------------------
     @classmethod
@@ -233,9 +241,11 @@ class ResidualPolicy:
         alpha: float,
         rate_divider: int,
         description: RobotDescription,
+        features: object = feat.GROUPS,
     ) -> ResidualPolicy:
         """From a live SB3 model (its current weights, copied)."""
-        return cls(base, sb3_actor_mlp(model), alpha, rate_divider, description)
+        return cls(base, sb3_actor_mlp(model), alpha, rate_divider, description,
+                   features=features)
 
     @classmethod
     def load(
@@ -261,7 +271,11 @@ class ResidualPolicy:
             raise ResidualModelError(
                 path, f"trained at {trained_hz:g} Hz, the env runs at {1.0 / dt:g} Hz"
             )
-        actor = read_actor(path, meta)
+        try:
+            groups = feat.check_groups(meta.get("feature_groups", feat.GROUPS))
+        except ValueError as exc:
+            raise ResidualModelError(path, str(exc)) from None
+        actor = read_actor(path, meta, 4 * len(groups))
         import baselines
 
         base_name = str(meta["base"])
@@ -272,7 +286,7 @@ class ResidualPolicy:
         alpha = overrides.get("alpha", meta["alpha"])
         k = overrides.get("rate_divider", meta["rate_divider"])
         try:
-            policy = cls(base, actor, alpha, k, description, meta)
+            policy = cls(base, actor, alpha, k, description, meta, features=groups)
         except ValueError as exc:
             raise ResidualModelError(path, str(exc)) from None
         if base_name != "ssmc":
@@ -305,7 +319,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     return meta
 
 
-def read_actor(path: str | Path, meta: dict[str, Any]) -> NumpyMLP:
+def read_actor(path: str | Path, meta: dict[str, Any], in_dim: int = feat.SIZE) -> NumpyMLP:
     """The actor weights of an SB3 zip, without building the SB3 model."""
     p = Path(path)
     if not zipfile.is_zipfile(p):
@@ -325,9 +339,9 @@ def read_actor(path: str | Path, meta: dict[str, Any]) -> NumpyMLP:
         actor = actor_mlp(str(meta["algo"]), params["policy"], kwargs.get("activation_fn"))
     except (ValueError, KeyError) as exc:
         raise ResidualModelError(p, f"incompatible policy: {exc}") from None
-    if actor.in_dim != feat.SIZE or actor.out_dim != 4:
+    if actor.in_dim != in_dim or actor.out_dim != 4:
         raise ResidualModelError(
             p, f"incompatible policy: maps {actor.in_dim} -> {actor.out_dim} values, expected "
-               f"{feat.SIZE} -> 4"
+               f"{in_dim} -> 4"
         )
     return actor

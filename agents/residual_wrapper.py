@@ -20,8 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents import features as feat
 from agents.config import DEFAULT_ALPHA
-from agents.features import ResidualFeatures
 
 
 def check_alpha(alpha: Any) -> float:
@@ -74,7 +74,8 @@ class ResidualWrapper(gym.Wrapper):
     last inner step plus ``base_action`` (the last inner step's), ``residual`` (as applied,
     within [-1, 1]), ``residual_clipped`` (the agent's output was outside [-1, 1]),
     ``applied_action``, ``applied_clipped`` (base + alpha r left [-1, 1] in some inner step)
-    and ``inner_steps``.
+    and ``inner_steps``. ``features``: the groups of :mod:`agents.features` the residual
+    sees (default all).
     """
 
     def __init__(
@@ -83,13 +84,14 @@ class ResidualWrapper(gym.Wrapper):
         base: Any = "ssmc",
         alpha: float = DEFAULT_ALPHA,
         rate_divider: int = 1,
+        features: object = feat.GROUPS,
     ) -> None:
         super().__init__(env)
         self.alpha = check_alpha(alpha)
         self.rate_divider = check_rate_divider(rate_divider)
         self.base_name = base if isinstance(base, str) else type(base).__name__.lower()
         self.base = make_base(base, env)
-        self.features = ResidualFeatures(env.unwrapped.description)
+        self.features = feat.ResidualFeatures(env.unwrapped.description, features)
         self.observation_space = self.features.observation_space
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._obs: np.ndarray | None = None

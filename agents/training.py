@@ -113,7 +113,7 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
         from stable_baselines3.common.monitor import Monitor
 
         env = ResidualWrapper(make_inner_env(config, rank), base=config.base, alpha=config.alpha,
-                              rate_divider=config.rate_divider)
+                              rate_divider=config.rate_divider, features=config.features)
         env = TrainingReward(env, hyper.get("reward_scale", 10.0), hyper.get("reward_clip", 20.0),
                              gamma, config.rate_divider)
         return Monitor(env)
@@ -210,7 +210,7 @@ def evaluate_model(model: Any, config: TrainConfig, env: Any) -> Any:
 
     base = baselines.make(config.base, dt=env.dt, description=env.description)
     policy = ResidualPolicy.from_model(model, base, config.alpha, config.rate_divider,
-                                       env.description)
+                                       env.description, config.features)
     return run_episode(env, policy, seed=0)
 
 
@@ -348,7 +348,7 @@ def _check_resume(config: TrainConfig, out: Path) -> TrainConfig:
         raise ConfigError(f"--resume: {saved_path} not found (no run to continue in {out})")
     saved = TrainConfig.from_json(json.loads(saved_path.read_text()))
     for name in ("algo", "base", "alpha", "rate_divider", "seed", "backend", "disturbance",
-                 "trajectory", "duration", "random_trajectories", "random_pool"):
+                 "trajectory", "duration", "random_trajectories", "random_pool", "features"):
         if getattr(saved, name) != getattr(config, name):
             raise ConfigError(
                 f"--resume: {name} = {getattr(config, name)!r} differs from the run in {out} "
@@ -366,6 +366,7 @@ def model_metadata(config: TrainConfig, model: Any, wall_s: float) -> dict[str, 
         "alpha": config.alpha,
         "rate_divider": config.rate_divider,
         "features": feat.VERSION,
+        "feature_groups": list(config.features),
         "control_hz": 1000.0,
         "seed": config.seed,
         "steps": int(model.num_timesteps),

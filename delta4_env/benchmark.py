@@ -62,9 +62,15 @@ def plan(
     payload: float | None = DEFAULT_PAYLOAD,
     trajectory: str = "circle",
     description: str | None = None,
+    duration: float | None = None,
 ) -> list[Task]:
     """The paper runs (every controller x seed, seed 0 recorded for figures) + robustness."""
-    base = {"trajectory": trajectory, "disturbance": disturbance, "description": description}
+    base = {
+        "trajectory": trajectory,
+        "disturbance": disturbance,
+        "description": description,
+        "duration": duration,
+    }
     tasks = [
         Task("paper", label, spec, base, seed, record=seed == 0)
         for seed in range(seeds)

@@ -51,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from delta4_env.cli.common import add_description_argument
 
     add_description_argument(p)
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="seconds per run (default: one period of the circle, 10 s; shorter runs "
+        "are smoke tests, not the paper's experiment)",
+    )
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
@@ -161,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         fault,
         args.payload or None,
         description=args.description,
+        duration=args.duration,
     )
     bar, tick = _progress(len(tasks))
     try:
@@ -238,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "disturbance": args.disturbance,
         "trajectory": "circle",
+        "duration_s": args.duration or 10.0,
         "description": args.description or "delta4_env/data/robot.toml",
         "robustness": robustness,
         "findings": checks,

@@ -78,6 +78,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "trajectory instead of the circle (default %(default)s)",
     )
     p.add_argument(
+        "--features",
+        default=",".join(d.features),
+        metavar="G1,G2,...",
+        help="what the residual sees, of e,e_dot,eps,q_ref,dq_ref,ddq_ref (default %(default)s)",
+    )
+    p.add_argument(
         "--eval-freq",
         type=int,
         default=d.eval_freq,
@@ -122,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         eval_backend=args.eval_backend,
         disturbance=args.disturbance,
         random_trajectories=args.random_trajectories,
+        features=[g.strip() for g in args.features.split(",") if g.strip()],
         eval_freq=args.eval_freq,
         checkpoint_freq=args.checkpoint_freq,
         progress_bar=not args.no_progress,
