@@ -49,7 +49,7 @@ def test_evaluate_json_is_exactly_one_object_with_the_contract_keys():
     out = delta4("evaluate", "--controller", "spid", "--duration", "0.2", "--json")
     assert out.returncode == 0, out.stderr
     record = json.loads(out.stdout)  # the whole of stdout is one JSON document
-    assert EVALUATE_KEYS <= set(record)
+    assert set(record) >= EVALUATE_KEYS
     assert record["controller"] == "spid" and record["trajectory"] == "circle"
     assert record["backend"] == "pybullet" and record["steps"] == 200
     assert record["duration_s"] == pytest.approx(0.2)
@@ -162,7 +162,7 @@ def test_perf_json_has_the_contract_keys():
     out = delta4("perf", "--json", "--steps", "300")
     assert out.returncode == 0, out.stderr
     record = json.loads(out.stdout)
-    assert PERF_KEYS <= set(record) and record["backend"] == "pybullet"
+    assert set(record) >= PERF_KEYS and record["backend"] == "pybullet"
     assert record["control_hz"] == 1000.0 and record["vector_envs"] == 2
     assert record["raw_physics_steps_per_s"] > 0 and record["env_steps_per_s"] > 0
     assert record["real_time_factor"] == pytest.approx(record["env_steps_per_s"] / 1000, rel=1e-2)
