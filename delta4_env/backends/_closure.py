@@ -18,8 +18,8 @@ from numba import njit
 def closure_gap(
     q: np.ndarray,  # (4,)
     rod_quats: np.ndarray,  # (8, 4) x, y, z, w
-    base_pos: np.ndarray,  # (3,)
-    base_quat: np.ndarray,  # (4,)
+    base_pos: tuple[float, float, float],  # as PyBullet returns it: no array conversion
+    base_quat: tuple[float, float, float, float],
     slide: float,
     base_points: np.ndarray,  # (4, 3)
     azimuths: np.ndarray,  # (4,)

@@ -32,6 +32,7 @@ with quiet_stdout():  # PyBullet prints its build banner on stdout at import
 
 import itertools
 
+from delta4_env._kernels import joint_loss_torque
 from delta4_env.backends._closure import closure_gap
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.backends.urdf import ROD_SIDES, platform_urdf, robot_urdf, rod_link_name
@@ -111,6 +112,7 @@ class PyBulletBackend(Backend):
         self._disable_collisions()
         self._tie_loops()
         self._has_friction = plant.has_friction
+        self._has_force = any(plant.external_force.force)
         self._time = 0.0
         self._q = np.zeros(4)
         self._dq = np.zeros(4)
@@ -316,21 +318,25 @@ class PyBulletBackend(Backend):
         """Apply ``tau`` (N*m) for one control period (``substeps`` physics steps)."""
         if not self._is_reset:
             raise BackendError("PyBullet backend stepped before reset() (or after close())")
-        ext = self.plant.external_force
+        plant = self.plant
         friction = self._has_friction
+        pushed = self._has_force
+        loss_args = plant._loss_args if friction else None
         for sub in range(self.substeps):
             if sub and friction:
                 self._read_state()
-            self._c_torque(
-                forces=tau - self.plant.friction_torque(self._q, self._dq) if friction else tau
-            )
-            force = ext.at(self._time)
-            if force is not None:  # at the platform centre, between the two halves
-                bc = self._client
-                centre = self.platform_pose()[:3]
-                bc.applyExternalForce(
-                    self.platform, -1, force, centre.tolist(), pybullet.WORLD_FRAME
-                )
+            if friction:
+                tau_net = tau - joint_loss_torque(self._q, self._dq, *loss_args)
+            else:
+                tau_net = tau
+            self._c_torque(forces=tau_net)
+            if pushed:
+                force = plant.external_force.at(self._time)
+                if force is not None:  # at the platform centre, between the two halves
+                    centre = self.platform_pose()[:3]
+                    self._client.applyExternalForce(
+                        self.platform, -1, force, centre.tolist(), pybullet.WORLD_FRAME
+                    )
             self._c_step()
             self._time += self.physics_dt
         self._read_state()
@@ -407,8 +413,8 @@ class PyBulletBackend(Backend):
         return closure_gap(
             self._q,
             self._rod_quats,
-            np.array(pos),
-            np.array(orn),
+            pos,
+            orn,
             self._c_slide()[0],
             *self._gap_args,
         )

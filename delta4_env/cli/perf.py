@@ -56,28 +56,32 @@ class JointPD:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perf", help="simulation speed: raw physics, env, real-time factor, vector")
     p.add_argument("--backend", default=DEFAULT_BACKEND, help="pybullet (default) or analytic")
-    p.add_argument("--steps", type=int, default=5000, help="steps per measurement")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=10000,
+        help="steps per measurement, in 5 interleaved blocks (default %(default)s)",
+    )
     p.add_argument("--disturbance", default="paper-rig", help="preset (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
 
 
-def _env_rate(env, policy: JointPD, steps: int) -> tuple[float, np.ndarray]:
+def _env_block(env, policy: JointPD, steps: int) -> tuple[float, list[np.ndarray]]:
+    """Env steps/s over ``steps`` steps of the circle from reset, and the torques applied."""
     obs, _ = env.reset(seed=0)
-    torques = np.zeros((steps, 4))
-    for _ in range(200):  # warm-up (numba kernels, caches)
-        obs, _, term, trunc, info = env.step(policy(obs))
-    obs, _ = env.reset(seed=0)
+    torques = []
     start = time.perf_counter()
-    for k in range(steps):
+    for _ in range(steps):
         obs, _, term, trunc, info = env.step(policy(obs))
-        torques[k] = info["torque"]
+        torques.append(info["torque"])
         if term or trunc:
             obs, _ = env.reset()
     return steps / (time.perf_counter() - start), torques
 
 
-def _raw_rate(env, torques: np.ndarray) -> float:
+def _raw_block(env, torques: list[np.ndarray]) -> float:
+    """The model alone: the same torques replayed from the same start, physics only."""
     backend = env.unwrapped.backend
     env.reset(seed=0)
     physics_step = getattr(backend, "physics_step", backend.step)
@@ -85,6 +89,19 @@ def _raw_rate(env, torques: np.ndarray) -> float:
     for tau in torques:
         physics_step(tau)
     return len(torques) / (time.perf_counter() - start)
+
+
+def _rates(env, policy: JointPD, steps: int, blocks: int = 5) -> tuple[float, float]:
+    """(env, raw) steps/s: medians over interleaved blocks, so that a load change on a shared
+    machine hits both figures alike."""
+    _env_block(env, policy, 200)  # warm-up (numba kernels, caches)
+    env_rates, raw_rates = [], []
+    per_block = max(100, steps // blocks)
+    for _ in range(blocks):
+        rate, torques = _env_block(env, policy, per_block)
+        env_rates.append(rate)
+        raw_rates.append(_raw_block(env, torques))
+    return float(np.median(env_rates)), float(np.median(raw_rates))
 
 
 def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) -> float:
@@ -121,8 +138,7 @@ def measure(
         raise ValueError(f"--steps must be >= 100, got {steps}")
     env = Delta4TrackEnv(backend=backend, disturbance=disturbance)
     try:
-        env_rate, torques = _env_rate(env, JointPD(), steps)
-        raw_rate = _raw_rate(env, torques)
+        env_rate, raw_rate = _rates(env, JointPD(), steps)
         control_hz = 1.0 / env.dt
     finally:
         env.close()
