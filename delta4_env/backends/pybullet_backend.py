@@ -325,10 +325,7 @@ class PyBulletBackend(Backend):
         for sub in range(self.substeps):
             if sub and friction:
                 self._read_state()
-            if friction:
-                tau_net = tau - joint_loss_torque(self._q, self._dq, *loss_args)
-            else:
-                tau_net = tau
+            tau_net = tau - joint_loss_torque(self._q, self._dq, *loss_args) if friction else tau
             self._c_torque(forces=tau_net)
             if pushed:
                 force = plant.external_force.at(self._time)
