@@ -434,6 +434,9 @@ def test_with_pybullet_plant() -> None:
             q, dq = host.joint_state()
             g += 0.5 * (q_home - q)
             host.step(np.clip(30.0 * (q_home - q) - 1.0 * dq + g, -3.0, 3.0))
+        deadline = time.monotonic() + 2.0  # the emulator thread may still be on the last frames
+        while emu.stats().plant_steps < steps0 + 400 and time.monotonic() < deadline:
+            time.sleep(0.005)
         assert host.state == L.ACTIVE and emu.stats().plant_steps == steps0 + 400
         assert np.abs(plant.joint_state()[0] - q_home).max() < 0.1
     finally:
