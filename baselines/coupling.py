@@ -49,6 +49,10 @@ RHO: np.ndarray = _readonly(np.eye(N_JOINTS) - P.T)
 DELTA: np.ndarray = _readonly(RHO @ H)
 
 
+_NEXT = np.array([1, 2, 3, 0])  # index of joint i+1 (np.roll costs ~20 us a call: per step)
+_PREV = np.array([3, 0, 1, 2])  # index of joint i-1
+
+
 def sync_error(e: np.ndarray) -> np.ndarray:
     """eps = H e (eq 7), eps_i = e_i - e_{i+1}, for one error vector (4,) or a batch (n, 4).
 
@@ -56,7 +60,7 @@ def sync_error(e: np.ndarray) -> np.ndarray:
     the result of the same row alone.
     """
     e = np.asarray(e, dtype=np.float64)
-    return e - np.roll(e, -1, axis=-1)
+    return e - e[..., _NEXT]
 
 
 def laplacian(e: np.ndarray) -> np.ndarray:
@@ -65,7 +69,7 @@ def laplacian(e: np.ndarray) -> np.ndarray:
     Element-wise like :func:`sync_error`.
     """
     e = np.asarray(e, dtype=np.float64)
-    return 2.0 * e - np.roll(e, 1, axis=-1) - np.roll(e, -1, axis=-1)
+    return 2.0 * e - e[..., _PREV] - e[..., _NEXT]
 
 
 class CrossCoupledErrors(ErrorSource):

@@ -205,13 +205,22 @@ def inverse_dynamics(
     ddq: np.ndarray,
     x: np.ndarray | None = None,
 ) -> np.ndarray:
-    """tau = M(q) q_ddot + C(q, q_dot) q_dot + G(q), eq (5) without friction, (..., 4)."""
+    """tau = M(q) q_ddot + C(q, q_dot) q_dot + G(q), eq (5) without friction, (..., 4).
+
+    Evaluated as I_arm q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot + m g z) with the platform
+    acceleration x_ddot = J_x q_ddot + J_x_dot q_dot: one Jacobian for all three terms (this is
+    the per-step cost of the computed-torque controller).
+    """
     q = np.asarray(q, dtype=float)
+    dq = np.asarray(dq, dtype=float)
+    ddq = np.asarray(ddq, dtype=float)
     x = _pose(desc, q, x)
-    m = mass_matrix(desc, q, x)
-    return np.einsum("...ij,...j->...i", m, np.asarray(ddq, dtype=float)) + bias_forces(
-        desc, q, dq, x
-    )
+    lm = lumped_model(desc)
+    jx = _task_jacobian(desc, q, x)
+    x_ddot = np.einsum("...ij,...j->...i", jx, ddq) + _pose_bias(desc, x, q, dq, jx)
+    w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, x_ddot)
+    w[..., 2] += lm.platform_mass * GRAVITY
+    return lm.arm_inertia * ddq - lm.arm_gravity * np.cos(q) + np.einsum("...ki,...k->...i", jx, w)
 
 
 def energy(
