@@ -33,6 +33,7 @@ OWN_KEYS = (
     "sync_weight",  # env reward weight of |eps|^2 (deg^2) in training (default 1)
     "reward_scale",  # training reward = reward_scale * mean inner-step env reward (deg^2)
     "reward_clip",  # ... clipped below at -reward_clip
+    "residual_rate_weight",  # training cost of |r_t - r_(t-1)|^2 (residual units)
     "init_log_std",  # SAC: log-std layer bias at start (its weights are zeroed)
     "action_noise_std",  # TD3: Gaussian exploration noise (residual units)
     "torch_threads",  # torch threads in the learner process
@@ -50,7 +51,7 @@ class TrainConfig:
     out: str
     algo: str = "sac"
     base: str = "ssmc"
-    steps: int = 200_000  # SB3 timesteps = agent decisions, summed over the envs
+    steps: int = 30_000  # SB3 timesteps = agent decisions, summed over the envs
     seed: int = 0
     alpha: float = DEFAULT_ALPHA
     rate_divider: int = DEFAULT_RATE_DIVIDER
@@ -61,8 +62,11 @@ class TrainConfig:
     duration: float | None = None  # s per training episode; None: one trajectory period
     random_trajectories: float = 0.0  # probability that an episode uses a random trajectory
     random_pool: int = 8  # how many random trajectories per env process
-    features: tuple[str, ...] | list[str] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
-    eval_freq: int = 20_000  # agent steps between evaluations (0: never)
+    # what the actor (the deployed residual) sees, and what the critic sees (SAC/TD3)
+    features: tuple[str, ...] | list[str] = ("q_ref", "dq_ref", "ddq_ref")
+    critic_features: tuple[str, ...] | list[str] = (
+        "e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
+    eval_freq: int = 5_000  # agent steps between evaluations (0: never)
     eval_backend: str = "pybullet"
     checkpoint_freq: int = 20_000  # agent steps between checkpoints (0: never)
     progress_bar: bool = True
@@ -91,9 +95,24 @@ class TrainConfig:
 
         try:
             self.features = list(check_groups(self.features))
+            self.critic_features = list(check_groups(self.critic_features))
         except ValueError as exc:
             raise ConfigError(f"--features: {exc}") from None
+        if not set(self.features) <= set(self.critic_features):
+            raise ConfigError(f"the actor's features {self.features} must be a subset of the "
+                              f"critic's {self.critic_features}")
         return self
+
+    def observation_groups(self) -> list[str]:
+        """The training env's observation: the critic's features (SAC/TD3), else the actor's."""
+        return list(self.critic_features if self.algo in ("sac", "td3") else self.features)
+
+    def actor_indices(self) -> list[int] | None:
+        """Columns of the training observation the actor sees (None: all of them)."""
+        groups = self.observation_groups()
+        if list(self.features) == groups:
+            return None
+        return [4 * groups.index(g) + j for g in self.features for j in range(4)]
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

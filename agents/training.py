@@ -56,19 +56,35 @@ class TrainingReward(gym.Wrapper):
     """The learner's reward: ``scale`` x the mean inner-step env reward, clipped at ``-clip``;
     a termination (joint limit, broken loop) costs the worst return left, ``-clip / (1-gamma)``.
 
-    The env reward (deg^2, summed over the held steps) stays in ``info["env_reward"]``.
+    ``rate_weight`` > 0 also charges ``rate_weight * |r_t - r_{t-1}|^2`` for the change of the
+    residual between decisions: a residual that follows sensor noise (the encoder's
+    quantization) adds torque chatter that raises the synchronization error, a smooth one
+    (feed-forward-like) is free. The env reward (deg^2, summed over the held steps) stays in
+    ``info["env_reward"]``.
     """
 
-    def __init__(self, env: gym.Env, scale: float, clip: float, gamma: float, per_step: int):
+    def __init__(self, env: gym.Env, scale: float, clip: float, gamma: float, per_step: int,
+                 rate_weight: float = 0.0):
         super().__init__(env)
         self.scale, self.clip, self.per_step = float(scale), float(clip), int(per_step)
+        self.rate_weight = float(rate_weight)
         self.termination_penalty = -self.clip / (1.0 - gamma)
+        self._last: np.ndarray | None = None
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        self._last = None
+        return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         info["env_reward"] = reward
         n = max(1, int(info.get("inner_steps", self.per_step)))
         r = max(self.scale * float(reward) / n, -self.clip) if math.isfinite(reward) else -self.clip
+        residual = info.get("residual")
+        if self.rate_weight and residual is not None:
+            if self._last is not None:
+                r -= self.rate_weight * float(np.sum(np.square(residual - self._last)))
+            self._last = np.array(residual, dtype=np.float64)
         if terminated:
             r = self.termination_penalty
         return obs, r, terminated, truncated, info
@@ -113,9 +129,10 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
         from stable_baselines3.common.monitor import Monitor
 
         env = ResidualWrapper(make_inner_env(config, rank), base=config.base, alpha=config.alpha,
-                              rate_divider=config.rate_divider, features=config.features)
+                              rate_divider=config.rate_divider,
+                              features=config.observation_groups())
         env = TrainingReward(env, hyper.get("reward_scale", 10.0), hyper.get("reward_clip", 20.0),
-                             gamma, config.rate_divider)
+                             gamma, config.rate_divider, hyper.get("residual_rate_weight", 0.0))
         return Monitor(env)
 
     return make
@@ -190,11 +207,24 @@ def zero_output_layer(model: Any, init_log_std: float | None = None) -> None:
             model.actor_target.load_state_dict(model.actor.state_dict())
 
 
+def policy_class(config: TrainConfig, kwargs: dict[str, Any]) -> Any:
+    """``MlpPolicy``, or for an actor that sees part of the observation the partial policies
+    of :mod:`agents.policies` (``actor_indices`` added to ``kwargs["policy_kwargs"]``)."""
+    indices = config.actor_indices()
+    if indices is None:
+        return "MlpPolicy"
+    from agents.policies import PartialSACPolicy, PartialTD3Policy
+
+    kwargs["policy_kwargs"]["actor_indices"] = indices
+    return {"sac": PartialSACPolicy, "td3": PartialTD3Policy}[config.algo]
+
+
 def build_model(config: TrainConfig, hyper: dict[str, Any], venv: Any, tb_dir: Path) -> Any:
     cls = algorithm_class(config.algo)
     kwargs = sb3_kwargs(config, hyper, venv.num_envs)
+    policy = policy_class(config, kwargs)
     try:
-        model = cls("MlpPolicy", venv, seed=config.seed, device="cpu",
+        model = cls(policy, venv, seed=config.seed, device="cpu",
                     tensorboard_log=str(tb_dir), verbose=0, **kwargs)
     except TypeError as exc:
         raise ConfigError(f"bad {config.algo}.yaml hyperparameter: {exc}") from None
@@ -348,7 +378,8 @@ def _check_resume(config: TrainConfig, out: Path) -> TrainConfig:
         raise ConfigError(f"--resume: {saved_path} not found (no run to continue in {out})")
     saved = TrainConfig.from_json(json.loads(saved_path.read_text()))
     for name in ("algo", "base", "alpha", "rate_divider", "seed", "backend", "disturbance",
-                 "trajectory", "duration", "random_trajectories", "random_pool", "features"):
+                 "trajectory", "duration", "random_trajectories", "random_pool", "features",
+                 "critic_features"):
         if getattr(saved, name) != getattr(config, name):
             raise ConfigError(
                 f"--resume: {name} = {getattr(config, name)!r} differs from the run in {out} "
@@ -367,6 +398,7 @@ def model_metadata(config: TrainConfig, model: Any, wall_s: float) -> dict[str, 
         "rate_divider": config.rate_divider,
         "features": feat.VERSION,
         "feature_groups": list(config.features),
+        "critic_feature_groups": config.observation_groups(),
         "control_hz": 1000.0,
         "seed": config.seed,
         "steps": int(model.num_timesteps),
@@ -475,44 +507,48 @@ def _save_checkpoint(model: Any, out: Path, config: TrainConfig) -> None:
 
 # ---- learning curve -----------------------------------------------------------------------------
 def plot_learning_curve(csv_path: str | Path, png_path: str | Path,
-                        labels: dict[str, str | Path] | None = None) -> Path:
-    """Tracking / sync RMSE on the paper circle against agent steps and training wall time.
-
-    ``labels``: more runs to draw, label -> eval.csv (e.g. rate dividers compared).
+                        compare: dict[str, str | Path] | None = None, label: str = "this run"
+                        ) -> Path:
+    """Left: this run's tracking / sync RMSE on the paper circle against simulated steps.
+    Right: tracking RMSE against wall time, for this run and the ``compare`` runs
+    (label -> eval.csv), e.g. rate dividers. Grey: the base controller (step 0); red: 0.7x.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {"this run": csv_path} if labels is None else labels
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
-    base_tracking = None
-    for label, path in runs.items():
-        rows = read_csv(Path(path))
-        if not rows:
-            continue
-        x = np.array([r["inner_steps"] for r in rows]) / 1e6
-        wall = np.array([r["wall_s"] for r in rows]) / 60.0
-        tr = np.array([r["tracking_rmse_deg"] for r in rows])
-        sy = np.array([r["sync_rmse_deg"] for r in rows])
-        base_tracking = base_tracking or (tr[0], sy[0])
-        axes[0].plot(x, tr, marker="o", ms=3, label=f"{label}: tracking")
-        axes[0].plot(x, sy, marker="s", ms=3, ls="--", label=f"{label}: sync")
-        axes[1].plot(wall, tr, marker="o", ms=3, label=f"{label}: tracking")
-    if base_tracking is not None:
-        for ax in axes:
-            ax.axhline(base_tracking[0], color="grey", lw=0.8, ls=":")
-            ax.axhline(0.7 * base_tracking[0], color="red", lw=0.8, ls=":")
+    rows = read_csv(Path(csv_path))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    x = np.array([r["inner_steps"] for r in rows]) / 1e6
+    tr = np.array([r["tracking_rmse_deg"] for r in rows])
+    sy = np.array([r["sync_rmse_deg"] for r in rows])
+    axes[0].plot(x, tr, marker="o", ms=3, label="tracking (mean of 4 joints)")
+    axes[0].plot(x, sy, marker="s", ms=3, label="synchronization (mean of 4 pairs)")
+    if len(rows):
+        axes[0].axhline(tr[0], color="grey", lw=0.8, ls=":", label="base controller, tracking")
+        axes[0].axhline(sy[0], color="grey", lw=0.8, ls="--", label="base controller, sync")
+        axes[0].axhline(0.7 * tr[0], color="red", lw=0.8, ls=":", label="0.7 x base tracking")
     axes[0].set_xlabel("simulated 1 kHz steps (millions)")
-    axes[1].set_xlabel("training wall time (min)")
+    axes[0].set_title("this run", fontsize=9)
+    runs = {label: csv_path, **(compare or {})}
+    for label, path in runs.items():
+        rr = read_csv(Path(path))
+        if rr:
+            wall = np.array([r["wall_s"] for r in rr]) / 60.0
+            axes[1].plot(wall, [r["tracking_rmse_deg"] for r in rr], marker="o", ms=3,
+                         label=label)
+    if len(rows):
+        axes[1].axhline(0.7 * tr[0], color="red", lw=0.8, ls=":")
+    axes[1].set_xlabel("wall time since the start of the run (min, evaluations included)")
+    axes[1].set_title("tracking RMSE against wall time", fontsize=9)
     for ax in axes:
         ax.set_ylabel("RMSE on the paper circle (deg)")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.suptitle("Residual RL on SSMC: paper circle, paper-rig (grey: base at step 0, "
-                 "red: 0.7x)", fontsize=9)
-    fig.savefig(png_path, dpi=110)
+    fig.suptitle("Residual RL on top of SSMC: paper circle, paper-rig preset, seed 0, "
+                 "deterministic evaluation", fontsize=10)
+    fig.savefig(png_path, dpi=100)
     plt.close(fig)
     return Path(png_path)

@@ -52,13 +52,14 @@ def base_rollout(env_kwargs: dict, seed: int = 3) -> tuple[np.ndarray, np.ndarra
 
 
 # ---- the wrapper ------------------------------------------------------------------------------
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
 def test_spaces_and_gymnasium_checker():
     from gymnasium.utils.env_checker import check_env
 
     env = ResidualWrapper(Delta4TrackEnv(duration=0.05), rate_divider=2)
     space = env.observation_space
     assert space.dtype == np.float32 and np.all(np.isfinite(space.low))
-    assert np.all(np.isfinite(space.high)) and space.shape == (ResidualFeatures.size,)
+    assert np.all(np.isfinite(space.high)) and space.shape == (24,)
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
     assert env.alpha == DEFAULT_ALPHA
     check_env(env, skip_render_check=True)
@@ -160,13 +161,13 @@ def test_features_are_bounded_float32_and_scaled():
 # ---- training ------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    """SAC, 2000 agent steps (K = 10), 1 env, 0.5 s episodes, under VecCheckNan."""
+    """SAC, 2000 agent steps (K = 2), 1 env, 0.5 s episodes, under VecCheckNan."""
     from agents.training import train
 
     out = tmp_path_factory.mktemp("smoke")
     config = TrainConfig(
         out=str(out), algo="sac", steps=2000, seed=0, n_envs=1, backend="analytic",
-        duration=0.5, rate_divider=10, eval_freq=2000, eval_backend="analytic",
+        duration=0.5, rate_divider=2, eval_freq=2000, eval_backend="analytic",
         checkpoint_freq=1000, progress_bar=False, check_nan=True,
         hyperparameters={"learning_starts": 1000, "batch_size": 64},
     )
@@ -186,7 +187,7 @@ def test_smoke_training_writes_everything(smoke_run):
     rows = result.evaluations
     assert [int(r["timesteps"]) for r in rows] == [0, 2000]
     meta = json.loads((out / "final_model.json").read_text())
-    assert meta["algo"] == "sac" and meta["steps"] == 2000 and meta["rate_divider"] == 10
+    assert meta["algo"] == "sac" and meta["steps"] == 2000 and meta["rate_divider"] == 2
     assert (out / "final_model.zip").stat().st_size < 500_000
 
 
@@ -212,7 +213,8 @@ def test_output_layer_starts_at_zero(tmp_path, algo):
     hyper = load_hyperparameters(algo)
     venv = make_vec_env(config, hyper)
     model = build_model(config, hyper, venv, tmp_path / "tb")
-    obs = np.random.default_rng(0).uniform(-10, 10, (16, 24)).astype(np.float32)
+    size = model.observation_space.shape[0]
+    obs = np.random.default_rng(0).uniform(-10, 10, (16, size)).astype(np.float32)
     action, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(action, 0.0)
     venv.close()
@@ -226,9 +228,9 @@ def test_save_load_round_trip_gives_identical_actions(smoke_run):
     model = SAC.load(str(path), device="cpu")
     env = Delta4TrackEnv(**SHORT)
     live = ResidualPolicy.from_model(model, baselines.make("ssmc", dt=env.dt), config.alpha,
-                                     config.rate_divider, env.description)
+                                     config.rate_divider, env.description, config.features)
     loaded = ResidualPolicy.load(path, dt=env.dt, description=env.description)
-    assert loaded.rate_divider == 10 and loaded.alpha == config.alpha
+    assert loaded.rate_divider == 2 and loaded.alpha == config.alpha
     obs, _ = env.reset(seed=0)
     start = np.ones(1, dtype=bool)
     for _ in range(40):
@@ -237,10 +239,11 @@ def test_save_load_round_trip_gives_identical_actions(smoke_run):
         np.testing.assert_array_equal(a_live, a_loaded)
         start = np.zeros(1, dtype=bool)
         obs, *_ = env.step(a_loaded)
-    # the numpy actor is SB3's deterministic actor
+    # the numpy actor is SB3's deterministic actor (which sees the reference columns only)
     x = np.random.default_rng(1).uniform(-10, 10, (32, 24)).astype(np.float32)
     sb3, _ = model.predict(x, deterministic=True)
-    np.testing.assert_allclose(loaded.actor(x), sb3, atol=1e-6)
+    np.testing.assert_allclose(loaded.actor(x[:, config.actor_indices()]), sb3, atol=1e-6)
+    assert loaded.features.groups == ("q_ref", "dq_ref", "ddq_ref")
     env.close()
 
 
@@ -292,7 +295,7 @@ def test_predictor_holds_the_residual_for_k_calls_and_batches():
     wrapped.close()
 
 
-# ---- registry, shipped model, CLI -----------------------------------------------------------------
+# ---- registry, shipped model, CLI ------------------------------------------------------------
 def test_residual_is_registered_with_the_shipped_model():
     from delta4_env.cli.common import controller_names
 
@@ -321,11 +324,11 @@ def test_shipped_model_beats_ssmc_on_a_short_circle():
 
 
 def test_bad_model_files_give_one_clear_error(tmp_path):
-    with pytest.raises(ResidualModelError, match="missing.zip: file not found"):
+    with pytest.raises(ResidualModelError, match=r"missing\.zip: file not found"):
         ResidualPolicy.load(tmp_path / "missing.zip")
     lone = tmp_path / "lone.zip"
     shutil.copy(DEFAULT_MODEL, lone)
-    with pytest.raises(ResidualModelError, match="lone.json not found"):
+    with pytest.raises(ResidualModelError, match=r"lone\.json not found"):
         ResidualPolicy.load(lone)
     junk = tmp_path / "junk.zip"
     junk.write_text("not a zip")
@@ -363,9 +366,13 @@ def test_cli_train_rejects_bad_options(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
 
 
-def test_docs_command_matches_the_shipped_metadata():
+def test_documented_command_matches_the_shipped_metadata():
+    """scripts/train_residual.sh runs the command recorded with the shipped model (--out aside)."""
     meta = json.loads(metadata_path(DEFAULT_MODEL).read_text())
     script = (Path(__file__).resolve().parents[1] / "scripts" / "train_residual.sh").read_text()
-    assert meta["command"].split()[:2] == ["delta4", "train"]
-    for token in meta["command"].split()[2:]:
-        assert token in script
+    tokens = meta["command"].split()
+    assert tokens[:2] == ["delta4", "train"]
+    out = tokens.index("--out")
+    for token in tokens[2:out] + tokens[out + 2 :]:
+        assert f" {token}" in script, token
+    assert str(meta["steps"]) == tokens[tokens.index("--steps") + 1]
