@@ -65,7 +65,13 @@ class TrainConfig:
     # what the actor (the deployed residual) sees, and what the critic sees (SAC/TD3)
     features: tuple[str, ...] | list[str] = ("q_ref", "dq_ref", "ddq_ref")
     critic_features: tuple[str, ...] | list[str] = (
-        "e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
+        "e",
+        "e_dot",
+        "eps",
+        "q_ref",
+        "dq_ref",
+        "ddq_ref",
+    )
     eval_freq: int = 5_000  # agent steps between evaluations (0: never)
     eval_backend: str = "pybullet"
     checkpoint_freq: int = 20_000  # agent steps between checkpoints (0: never)
@@ -99,8 +105,10 @@ class TrainConfig:
         except ValueError as exc:
             raise ConfigError(f"--features: {exc}") from None
         if not set(self.features) <= set(self.critic_features):
-            raise ConfigError(f"the actor's features {self.features} must be a subset of the "
-                              f"critic's {self.critic_features}")
+            raise ConfigError(
+                f"the actor's features {self.features} must be a subset of the "
+                f"critic's {self.critic_features}"
+            )
         return self
 
     def observation_groups(self) -> list[str]:

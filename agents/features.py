@@ -49,8 +49,9 @@ def check_groups(groups: object) -> tuple[str, ...]:
         raise ValueError(f"feature groups must be a list of names, got {groups!r}") from None
     unknown = [g for g in chosen if g not in GROUPS]
     if unknown or not chosen:
-        raise ValueError(f"feature groups must be a non-empty subset of {', '.join(GROUPS)}, "
-                         f"got {list(chosen)}")
+        raise ValueError(
+            f"feature groups must be a non-empty subset of {', '.join(GROUPS)}, got {list(chosen)}"
+        )
     return tuple(g for g in GROUPS if g in chosen)
 
 
@@ -84,12 +85,12 @@ class ResidualFeatures:
         b[rows("q_ref")] = -mid / half
         A[rows("dq_ref"), obs_layout.DQ_REF] = eye / 0.5
         A[rows("ddq_ref"), obs_layout.DDQ_REF] = eye / 1.0
-        keep = np.concatenate([np.arange(4 * GROUPS.index(g), 4 * GROUPS.index(g) + 4)
-                               for g in self.groups])
+        keep = np.concatenate(
+            [np.arange(4 * GROUPS.index(g), 4 * GROUPS.index(g) + 4) for g in self.groups]
+        )
         self._At = np.ascontiguousarray(A[keep].T)
         self._b = b[keep]
-        self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(self.size,),
-                                                dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(self.size,), dtype=np.float32)
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float64)

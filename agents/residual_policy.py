@@ -61,8 +61,13 @@ def _silu(x: np.ndarray) -> np.ndarray:
     return x / (1.0 + np.exp(-x))
 
 
-_ACTIVATION_FNS = {"relu": _relu, "tanh": np.tanh, "elu": _elu, "leakyrelu": _leaky_relu,
-                   "silu": _silu}
+_ACTIVATION_FNS = {
+    "relu": _relu,
+    "tanh": np.tanh,
+    "elu": _elu,
+    "leakyrelu": _leaky_relu,
+    "silu": _silu,
+}
 
 
 @dataclass
@@ -78,8 +83,10 @@ class NumpyMLP:
         if self.activation not in _ACTIVATION_FNS:
             raise ValueError(f"unsupported activation {self.activation!r}")
         self._act = _ACTIVATION_FNS[self.activation]
-        self._hidden = [(np.ascontiguousarray(w.T), b)
-                        for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True)]
+        self._hidden = [
+            (np.ascontiguousarray(w.T), b)
+            for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True)
+        ]
         self._last = (np.ascontiguousarray(self.weights[-1].T), self.biases[-1])
 
     @property
@@ -244,8 +251,7 @@ class ResidualPolicy:
         features: object = feat.GROUPS,
     ) -> ResidualPolicy:
         """From a live SB3 model (its current weights, copied)."""
-        return cls(base, sb3_actor_mlp(model), alpha, rate_divider, description,
-                   features=features)
+        return cls(base, sb3_actor_mlp(model), alpha, rate_divider, description, features=features)
 
     @classmethod
     def load(
@@ -313,8 +319,8 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise ResidualModelError(p, f"metadata {mp.name} lacks {', '.join(missing)}")
     if meta["features"] != feat.VERSION:
         raise ResidualModelError(
-            p, f"trained on observation features v{meta['features']}, this build has "
-               f"v{feat.VERSION}"
+            p,
+            f"trained on observation features v{meta['features']}, this build has v{feat.VERSION}",
         )
     return meta
 
@@ -341,7 +347,8 @@ def read_actor(path: str | Path, meta: dict[str, Any], in_dim: int = feat.SIZE) 
         raise ResidualModelError(p, f"incompatible policy: {exc}") from None
     if actor.in_dim != in_dim or actor.out_dim != 4:
         raise ResidualModelError(
-            p, f"incompatible policy: maps {actor.in_dim} -> {actor.out_dim} values, expected "
-               f"{in_dim} -> 4"
+            p,
+            f"incompatible policy: maps {actor.in_dim} -> {actor.out_dim} values, expected "
+            f"{in_dim} -> 4",
         )
     return actor

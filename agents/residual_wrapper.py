@@ -60,8 +60,9 @@ def make_base(base: Any, env: gym.Env) -> Any:
         core = env.unwrapped
         return baselines.make(base, dt=core.dt, description=core.description)
     if not (hasattr(base, "predict") and hasattr(base, "reset")):
-        raise ValueError(f"base must be a controller name or a policy with predict/reset, "
-                         f"got {base!r}")
+        raise ValueError(
+            f"base must be a controller name or a policy with predict/reset, got {base!r}"
+        )
     return base
 
 

@@ -43,9 +43,21 @@ from agents.residual_policy import FORMAT, ResidualPolicy, metadata_path
 from agents.residual_wrapper import ResidualWrapper
 
 CSV_FIELDS = (
-    "timesteps", "inner_steps", "wall_s", "eval_wall_s", "tracking_rmse_deg", "sync_rmse_deg",
-    "tracking_j1", "tracking_j2", "tracking_j3", "tracking_j4",
-    "sync_12", "sync_23", "sync_34", "sync_41", "terminated",
+    "timesteps",
+    "inner_steps",
+    "wall_s",
+    "eval_wall_s",
+    "tracking_rmse_deg",
+    "sync_rmse_deg",
+    "tracking_j1",
+    "tracking_j2",
+    "tracking_j3",
+    "tracking_j4",
+    "sync_12",
+    "sync_23",
+    "sync_34",
+    "sync_41",
+    "terminated",
 )
 OFF_POLICY = ("sac", "td3")
 CHECKPOINT_RE = re.compile(r"^model_(\d+)_steps\.zip$")
@@ -63,8 +75,15 @@ class TrainingReward(gym.Wrapper):
     ``info["env_reward"]``.
     """
 
-    def __init__(self, env: gym.Env, scale: float, clip: float, gamma: float, per_step: int,
-                 rate_weight: float = 0.0):
+    def __init__(
+        self,
+        env: gym.Env,
+        scale: float,
+        clip: float,
+        gamma: float,
+        per_step: int,
+        rate_weight: float = 0.0,
+    ):
         super().__init__(env)
         self.scale, self.clip, self.per_step = float(scale), float(clip), int(per_step)
         self.rate_weight = float(rate_weight)
@@ -100,16 +119,23 @@ def gamma_for(config: TrainConfig, hyper: dict[str, Any], control_dt: float = 1e
 
 def reward_weights(hyper: dict[str, Any]) -> dict[str, float]:
     """The env's reward weights for training (YAML ``tracking_weight``, ``sync_weight``)."""
-    return {"tracking": float(hyper.get("tracking_weight", 1.0)),
-            "sync": float(hyper.get("sync_weight", 1.0)), "effort": 0.0}
+    return {
+        "tracking": float(hyper.get("tracking_weight", 1.0)),
+        "sync": float(hyper.get("sync_weight", 1.0)),
+        "effort": 0.0,
+    }
 
 
 def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
     """The Delta4Track env (or trajectory pool) one training process steps."""
     from delta4_env.env import Delta4TrackEnv
 
-    kwargs = {"backend": config.backend, "disturbance": config.disturbance,
-              "duration": config.duration, "reward_weights": reward_weights(config.hyperparameters)}
+    kwargs = {
+        "backend": config.backend,
+        "disturbance": config.disturbance,
+        "duration": config.duration,
+        "reward_weights": reward_weights(config.hyperparameters),
+    }
     if config.random_trajectories <= 0.0:
         return Delta4TrackEnv(trajectory=config.trajectory, **kwargs)
     from agents.trajectories import TrajectoryPoolEnv, random_trajectory
@@ -128,11 +154,21 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
-        env = ResidualWrapper(make_inner_env(config, rank), base=config.base, alpha=config.alpha,
-                              rate_divider=config.rate_divider,
-                              features=config.observation_groups())
-        env = TrainingReward(env, hyper.get("reward_scale", 10.0), hyper.get("reward_clip", 20.0),
-                             gamma, config.rate_divider, hyper.get("residual_rate_weight", 0.0))
+        env = ResidualWrapper(
+            make_inner_env(config, rank),
+            base=config.base,
+            alpha=config.alpha,
+            rate_divider=config.rate_divider,
+            features=config.observation_groups(),
+        )
+        env = TrainingReward(
+            env,
+            hyper.get("reward_scale", 10.0),
+            hyper.get("reward_clip", 20.0),
+            gamma,
+            config.rate_divider,
+            hyper.get("residual_rate_weight", 0.0),
+        )
         return Monitor(env)
 
     return make
@@ -224,8 +260,15 @@ def build_model(config: TrainConfig, hyper: dict[str, Any], venv: Any, tb_dir: P
     kwargs = sb3_kwargs(config, hyper, venv.num_envs)
     policy = policy_class(config, kwargs)
     try:
-        model = cls(policy, venv, seed=config.seed, device="cpu",
-                    tensorboard_log=str(tb_dir), verbose=0, **kwargs)
+        model = cls(
+            policy,
+            venv,
+            seed=config.seed,
+            device="cpu",
+            tensorboard_log=str(tb_dir),
+            verbose=0,
+            **kwargs,
+        )
     except TypeError as exc:
         raise ConfigError(f"bad {config.algo}.yaml hyperparameter: {exc}") from None
     zero_output_layer(model, hyper.get("init_log_std"))
@@ -239,13 +282,15 @@ def evaluate_model(model: Any, config: TrainConfig, env: Any) -> Any:
     from delta4_env.evaluation import run_episode
 
     base = baselines.make(config.base, dt=env.dt, description=env.description)
-    policy = ResidualPolicy.from_model(model, base, config.alpha, config.rate_divider,
-                                       env.description, config.features)
+    policy = ResidualPolicy.from_model(
+        model, base, config.alpha, config.rate_divider, env.description, config.features
+    )
     return run_episode(env, policy, seed=0)
 
 
-def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float], n_envs: int
-               ) -> list[Any]:
+def _callbacks(
+    config: TrainConfig, out: Path, wall_offset: tuple[float, float], n_envs: int
+) -> list[Any]:
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
     class PrunedCheckpoints(CheckpointCallback):
@@ -273,8 +318,9 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float],
         def _on_training_start(self) -> None:
             from delta4_env.env import Delta4TrackEnv
 
-            self.env = Delta4TrackEnv(trajectory="circle", disturbance=config.disturbance,
-                                      backend=config.eval_backend)
+            self.env = Delta4TrackEnv(
+                trajectory="circle", disturbance=config.disturbance, backend=config.eval_backend
+            )
             self.start = time.perf_counter()
             self.next_eval = self.num_timesteps + config.eval_freq
             if config.eval_freq > 0 and self.num_timesteps not in _csv_steps(out / "eval.csv"):
@@ -293,8 +339,14 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float],
                 "tracking_rmse_deg": result.mean_tracking_deg,
                 "sync_rmse_deg": result.mean_sync_deg,
                 **{f"tracking_j{j + 1}": v for j, v in enumerate(result.tracking_rmse_deg)},
-                **{k: v for k, v in zip(("sync_12", "sync_23", "sync_34", "sync_41"),
-                                        result.sync_rmse_deg, strict=True)},
+                **{
+                    k: v
+                    for k, v in zip(
+                        ("sync_12", "sync_23", "sync_34", "sync_41"),
+                        result.sync_rmse_deg,
+                        strict=True,
+                    )
+                },
                 "terminated": int(result.terminated),
             }
             _append_csv(out / "eval.csv", row)
@@ -310,7 +362,8 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float],
                 while self.next_eval <= self.num_timesteps:
                     self.next_eval += config.eval_freq
             if config.max_wall_s and time.perf_counter() - self.start + wall_offset[0] > (
-                    config.max_wall_s):
+                config.max_wall_s
+            ):
                 print(f"delta4 train: --max-minutes reached at {self.num_timesteps} steps")
                 return False
             return True
@@ -323,11 +376,14 @@ def _callbacks(config: TrainConfig, out: Path, wall_offset: tuple[float, float],
 
     callbacks: list[Any] = [PaperMetrics()]
     if config.checkpoint_freq > 0:
-        callbacks.append(PrunedCheckpoints(
-            save_freq=max(1, config.checkpoint_freq // n_envs),
-            save_path=str(out / "checkpoints"), name_prefix="model",
-            save_replay_buffer=config.algo in OFF_POLICY,
-        ))
+        callbacks.append(
+            PrunedCheckpoints(
+                save_freq=max(1, config.checkpoint_freq // n_envs),
+                save_path=str(out / "checkpoints"),
+                name_prefix="model",
+                save_replay_buffer=config.algo in OFF_POLICY,
+            )
+        )
     return callbacks
 
 
@@ -377,9 +433,21 @@ def _check_resume(config: TrainConfig, out: Path) -> TrainConfig:
     if not saved_path.exists():
         raise ConfigError(f"--resume: {saved_path} not found (no run to continue in {out})")
     saved = TrainConfig.from_json(json.loads(saved_path.read_text()))
-    for name in ("algo", "base", "alpha", "rate_divider", "seed", "backend", "disturbance",
-                 "trajectory", "duration", "random_trajectories", "random_pool", "features",
-                 "critic_features"):
+    for name in (
+        "algo",
+        "base",
+        "alpha",
+        "rate_divider",
+        "seed",
+        "backend",
+        "disturbance",
+        "trajectory",
+        "duration",
+        "random_trajectories",
+        "random_pool",
+        "features",
+        "critic_features",
+    ):
         if getattr(saved, name) != getattr(config, name):
             raise ConfigError(
                 f"--resume: {name} = {getattr(config, name)!r} differs from the run in {out} "
@@ -431,8 +499,9 @@ class TrainResult:
     evaluations: list[dict[str, float]]
 
 
-def train(config: TrainConfig, resume: bool = False,
-          hyperparameter_file: str | Path | None = None) -> TrainResult:
+def train(
+    config: TrainConfig, resume: bool = False, hyperparameter_file: str | Path | None = None
+) -> TrainResult:
     """Run (or with ``resume`` continue) one training run; returns where the model is."""
     config.validate()
     out = Path(config.out)
@@ -442,8 +511,9 @@ def train(config: TrainConfig, resume: bool = False,
     if resume:
         _check_resume(config, out)
     elif (out / "config.json").exists() and latest_checkpoint(out):
-        raise ConfigError(f"{out} already holds a run: pass --resume to continue it or choose "
-                          "another --out")
+        raise ConfigError(
+            f"{out} already holds a run: pass --resume to continue it or choose another --out"
+        )
     out.mkdir(parents=True, exist_ok=True)
     import torch as th
 
@@ -477,9 +547,13 @@ def train(config: TrainConfig, resume: bool = False,
         if remaining > 0:
             callbacks = _callbacks(config, out, wall_offset, venv.num_envs)
             try:
-                model.learn(total_timesteps=remaining, callback=callbacks,
-                            reset_num_timesteps=checkpoint is None, tb_log_name="run",
-                            progress_bar=config.progress_bar)
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=callbacks,
+                    reset_num_timesteps=checkpoint is None,
+                    tb_log_name="run",
+                    progress_bar=config.progress_bar,
+                )
             except KeyboardInterrupt:
                 _save_checkpoint(model, out, config)
                 raise
@@ -506,9 +580,12 @@ def _save_checkpoint(model: Any, out: Path, config: TrainConfig) -> None:
 
 
 # ---- learning curve -----------------------------------------------------------------------------
-def plot_learning_curve(csv_path: str | Path, png_path: str | Path,
-                        compare: dict[str, str | Path] | None = None, label: str = "this run"
-                        ) -> Path:
+def plot_learning_curve(
+    csv_path: str | Path,
+    png_path: str | Path,
+    compare: dict[str, str | Path] | None = None,
+    label: str = "this run",
+) -> Path:
     """Left: this run's tracking / sync RMSE on the paper circle against simulated steps.
     Right: tracking RMSE against wall time, for this run and the ``compare`` runs
     (label -> eval.csv), e.g. rate dividers. Grey: the base controller (step 0); red: 0.7x.
@@ -536,8 +613,7 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path,
         rr = read_csv(Path(path))
         if rr:
             wall = np.array([r["wall_s"] for r in rr]) / 60.0
-            axes[1].plot(wall, [r["tracking_rmse_deg"] for r in rr], marker="o", ms=3,
-                         label=label)
+            axes[1].plot(wall, [r["tracking_rmse_deg"] for r in rr], marker="o", ms=3, label=label)
     if len(rows):
         axes[1].axhline(0.7 * tr[0], color="red", lw=0.8, ls=":")
     axes[1].set_xlabel("wall time since the start of the run (min, evaluations included)")
@@ -547,8 +623,11 @@ def plot_learning_curve(csv_path: str | Path, png_path: str | Path,
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.suptitle("Residual RL on top of SSMC: paper circle, paper-rig preset, seed 0, "
-                 "deterministic evaluation", fontsize=10)
+    fig.suptitle(
+        "Residual RL on top of SSMC: paper circle, paper-rig preset, seed 0, "
+        "deterministic evaluation",
+        fontsize=10,
+    )
     fig.savefig(png_path, dpi=100)
     plt.close(fig)
     return Path(png_path)

@@ -24,8 +24,12 @@ MARGIN = math.radians(5.0)
 
 
 def lissajous(
-    center: Sequence[float], amplitude: Sequence[float], cycles: Sequence[int],
-    phase: Sequence[float], period: float, name: str = "lissajous",
+    center: Sequence[float],
+    amplitude: Sequence[float],
+    cycles: Sequence[int],
+    phase: Sequence[float],
+    period: float,
+    name: str = "lissajous",
 ) -> Trajectory:
     """x_i(t) = c_i + A_i sin(2 pi n_i t / T + phi_i), i in (X, Y, Z, theta); exact derivatives."""
     c, a = np.asarray(center, float), np.asarray(amplitude, float)
@@ -49,16 +53,26 @@ def lissajous(
 
 
 def random_trajectory(
-    rng: np.random.Generator, description: RobotDescription, dt: float = 1e-3,
+    rng: np.random.Generator,
+    description: RobotDescription,
+    dt: float = 1e-3,
     max_tries: int = 50,
 ) -> Trajectory:
     """A random reachable path 5 deg inside the joint limits (UnreachablePoseError if none)."""
     for _ in range(max_tries):
         period = float(rng.uniform(4.0, 12.0))
-        center = [rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(-0.53, -0.47),
-                  rng.uniform(-0.2, 0.2)]
-        amplitude = [rng.uniform(0.02, 0.10), rng.uniform(0.02, 0.10), rng.uniform(0.0, 0.03),
-                     rng.uniform(0.0, 0.6)]
+        center = [
+            rng.uniform(-0.03, 0.03),
+            rng.uniform(-0.03, 0.03),
+            rng.uniform(-0.53, -0.47),
+            rng.uniform(-0.2, 0.2),
+        ]
+        amplitude = [
+            rng.uniform(0.02, 0.10),
+            rng.uniform(0.02, 0.10),
+            rng.uniform(0.0, 0.03),
+            rng.uniform(0.0, 0.6),
+        ]
         cycles = [1, int(rng.integers(1, 3)), int(rng.integers(1, 3)), int(rng.integers(1, 3))]
         phase = rng.uniform(0.0, 2.0 * math.pi, 4).tolist()
         traj = lissajous(center, amplitude, cycles, phase, period, name="random")
@@ -67,7 +81,8 @@ def random_trajectory(
         except (UnreachablePoseError, ValueError):
             continue
         inside = (ref.q > description.joint_lower + MARGIN) & (
-            ref.q < description.joint_upper - MARGIN)
+            ref.q < description.joint_upper - MARGIN
+        )
         if inside.all() and np.abs(ref.dq).max() < 1.0 and np.abs(ref.ddq).max() < 3.0:
             return traj
     raise UnreachablePoseError(f"no reachable random trajectory in {max_tries} draws")

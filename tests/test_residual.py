@@ -85,10 +85,14 @@ def test_zero_residual_is_the_base_controller_bit_for_bit(k):
     n = len(actions)
     assert len(outer_rewards) == -(-n // k)
     # the observation after every k-th inner step is the base controller's exactly
-    np.testing.assert_array_equal(np.array(inner_obs), observations[::k] if n % k == 0 else
-                                  np.vstack([observations[::k], observations[-1:]]))
-    np.testing.assert_array_equal(np.array(base_actions), actions[k - 1 :: k] if n % k == 0
-                                  else np.vstack([actions[k - 1 :: k], actions[-1:]]))
+    np.testing.assert_array_equal(
+        np.array(inner_obs),
+        observations[::k] if n % k == 0 else np.vstack([observations[::k], observations[-1:]]),
+    )
+    np.testing.assert_array_equal(
+        np.array(base_actions),
+        actions[k - 1 :: k] if n % k == 0 else np.vstack([actions[k - 1 :: k], actions[-1:]]),
+    )
     sums = [sum(rewards[i : i + k]) for i in range(0, n, k)]
     np.testing.assert_allclose(outer_rewards, sums, rtol=1e-12)
 
@@ -135,10 +139,13 @@ def test_reset_resets_the_base_controller_state():
 
 def test_bad_wrapper_options():
     env = Delta4TrackEnv(duration=0.05)
-    for kwargs, match in (({"alpha": float("nan")}, "alpha"), ({"alpha": -0.1}, "alpha"),
-                          ({"rate_divider": 0}, "rate_divider"),
-                          ({"rate_divider": 2.5}, "rate_divider"),
-                          ({"base": "nope"}, "unknown controller")):
+    for kwargs, match in (
+        ({"alpha": float("nan")}, "alpha"),
+        ({"alpha": -0.1}, "alpha"),
+        ({"rate_divider": 0}, "rate_divider"),
+        ({"rate_divider": 2.5}, "rate_divider"),
+        ({"base": "nope"}, "unknown controller"),
+    ):
         with pytest.raises(ValueError, match=match):
             ResidualWrapper(env, **kwargs)
     env.close()
@@ -166,9 +173,19 @@ def smoke_run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("smoke")
     config = TrainConfig(
-        out=str(out), algo="sac", steps=2000, seed=0, n_envs=1, backend="analytic",
-        duration=0.5, rate_divider=2, eval_freq=2000, eval_backend="analytic",
-        checkpoint_freq=1000, progress_bar=False, check_nan=True,
+        out=str(out),
+        algo="sac",
+        steps=2000,
+        seed=0,
+        n_envs=1,
+        backend="analytic",
+        duration=0.5,
+        rate_divider=2,
+        eval_freq=2000,
+        eval_backend="analytic",
+        checkpoint_freq=1000,
+        progress_bar=False,
+        check_nan=True,
         hyperparameters={"learning_starts": 1000, "batch_size": 64},
     )
     return train(config), config
@@ -178,8 +195,13 @@ def test_smoke_training_writes_everything(smoke_run):
     result, _ = smoke_run
     out = result.out
     assert result.timesteps == 2000
-    for name in ("final_model.zip", "final_model.json", "config.json", "eval.csv",
-                 "learning_curve.png"):
+    for name in (
+        "final_model.zip",
+        "final_model.json",
+        "config.json",
+        "eval.csv",
+        "learning_curve.png",
+    ):
         assert (out / name).is_file(), name
     assert any((out / "tb").rglob("events.out.tfevents*"))
     assert (out / "checkpoints" / "model_2000_steps.zip").is_file()
@@ -208,8 +230,7 @@ def test_output_layer_starts_at_zero(tmp_path, algo):
     from agents.config import load_hyperparameters
     from agents.training import build_model, make_vec_env
 
-    config = TrainConfig(out=str(tmp_path), algo=algo, n_envs=1, backend="analytic",
-                         duration=0.05)
+    config = TrainConfig(out=str(tmp_path), algo=algo, n_envs=1, backend="analytic", duration=0.05)
     hyper = load_hyperparameters(algo)
     venv = make_vec_env(config, hyper)
     model = build_model(config, hyper, venv, tmp_path / "tb")
@@ -227,8 +248,14 @@ def test_save_load_round_trip_gives_identical_actions(smoke_run):
     path = result.model_path
     model = SAC.load(str(path), device="cpu")
     env = Delta4TrackEnv(**SHORT)
-    live = ResidualPolicy.from_model(model, baselines.make("ssmc", dt=env.dt), config.alpha,
-                                     config.rate_divider, env.description, config.features)
+    live = ResidualPolicy.from_model(
+        model,
+        baselines.make("ssmc", dt=env.dt),
+        config.alpha,
+        config.rate_divider,
+        env.description,
+        config.features,
+    )
     loaded = ResidualPolicy.load(path, dt=env.dt, description=env.description)
     assert loaded.rate_divider == 2 and loaded.alpha == config.alpha
     obs, _ = env.reset(seed=0)
@@ -269,8 +296,12 @@ def test_predictor_holds_the_residual_for_k_calls_and_batches():
     from agents.residual_policy import NumpyMLP
 
     rng = np.random.default_rng(0)
-    actor = NumpyMLP([rng.normal(size=(8, 24)), rng.normal(size=(4, 8))],
-                     [np.zeros(8), np.zeros(4)], "relu", "tanh")
+    actor = NumpyMLP(
+        [rng.normal(size=(8, 24)), rng.normal(size=(4, 8))],
+        [np.zeros(8), np.zeros(4)],
+        "relu",
+        "tanh",
+    )
     env = Delta4TrackEnv(**SHORT)
     make = lambda: ResidualPolicy(baselines.make("ssmc"), actor, 0.2, 3, env.description)  # noqa: E731
     pol = make()
