@@ -197,21 +197,20 @@ def joint_loss_torque(
 @njit(cache=True)
 def command(
     action: np.ndarray,
-    peak: float,
     fault_joint: int,
-    fault_scale: float,
     q_meas: np.ndarray,
     dq_meas: np.ndarray,
-    torque_limit: float,
-    lower: float,
-    upper: float,
-    vmax: float,
+    params: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """:func:`action_to_torque` then :func:`limit_command`, in one call of the step."""
-    clipped, tau, status = action_to_torque(action, peak, fault_joint, fault_scale)
+    """:func:`action_to_torque` then :func:`limit_command`, in one call of the step.
+
+    ``params`` = [peak, fault_scale, torque_limit, lower, upper, vmax] (packed: every argument
+    of a numba call costs its own unboxing, and this runs every control period).
+    """
+    clipped, tau, status = action_to_torque(action, params[0], fault_joint, params[1])
     if status == STATUS_NONFINITE:
         return clipped, tau, status, 0
-    safe, flags = limit_command(tau, q_meas, dq_meas, torque_limit, lower, upper, vmax)
+    safe, flags = limit_command(tau, q_meas, dq_meas, params[2], params[3], params[4], params[5])
     return clipped, safe, status, flags
 
 
@@ -221,25 +220,22 @@ def sense(
     dq: np.ndarray,
     q_noise: np.ndarray,
     dq_noise: np.ndarray,
-    resolution: float,
     q_prev: np.ndarray,
-    diff_dt: float,
     ref_row: np.ndarray,
-    obs_low: np.ndarray,
-    obs_high: np.ndarray,
+    bounds: np.ndarray,
+    params: np.ndarray,
     closure: float,
-    max_closure: float,
-    lower: float,
-    upper: float,
     clipped: np.ndarray,
 ):
     """:func:`measure`, :func:`observe` and :func:`termination` in one call, plus |a|^2.
 
-    Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2, q_meas, dq_meas, term_code, term_joint).
+    ``bounds`` = the observation Box (2, 28); ``params`` = [resolution, diff_dt, max_closure,
+    lower, upper]. Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2, q_meas, dq_meas, term_code,
+    term_joint).
     """
-    qm, dqm = measure(q, dq, q_noise, dq_noise, resolution, q_prev, diff_dt)
-    obs, e, eps, e2, eps2 = observe(q, qm, dqm, ref_row, obs_low, obs_high)
-    code, joint = termination(q, dq, closure, max_closure, lower, upper)
+    qm, dqm = measure(q, dq, q_noise, dq_noise, params[0], q_prev, params[1])
+    obs, e, eps, e2, eps2 = observe(q, qm, dqm, ref_row, bounds[0], bounds[1])
+    code, joint = termination(q, dq, closure, params[2], params[3], params[4])
     a2 = 0.0
     for j in range(4):
         a2 += clipped[j] * clipped[j]
@@ -254,6 +250,7 @@ def warm_up() -> None:
     """
     z4 = np.zeros(4)
     z28 = np.zeros(28, dtype=np.float32)
-    command(z4, 1.0, -1, 1.0, z4, z4, 1.0, -1.0, 1.0, 1.0)
-    sense(z4, z4, z4, z4, 0.0, z4, 0.0, np.zeros(12), z28 - 1, z28 + 1, 0.0, 1.0, -1.0, 1.0, z4)
+    command(z4, -1, z4, z4, np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0]))
+    bounds = np.stack((z28 - 1, z28 + 1))
+    sense(z4, z4, z4, z4, z4, np.zeros(12), bounds, np.array([0.0, 0.0, 1.0, -1.0, 1.0]), 0.0, z4)
     joint_loss_torque(z4, z4, z4, z4, 1.0, z4, 0.0, z4)

@@ -140,12 +140,20 @@ class Delta4TrackEnv(gym.Env):
         self._fault_joint = fault.joint if fault is not None else -1
         self._fault_start = fault.start if fault is not None else math.inf
         self._fault_scale = fault.scale if fault is not None else 1.0
-        s = self.safety
-        self._safety_args = (s.torque, s.lower, s.upper, s.velocity)
-        sensors = self._sensors
-        self._resolution = sensors.resolution
-        self._diff_dt = self.dt if sensors.velocity_from_difference else 0.0
         self._lower, self._upper = self.description.joint_lower, self.description.joint_upper
+        s = self.safety
+        self._command_params = np.array(
+            [self._peak, self._fault_scale, s.torque, s.lower, s.upper, s.velocity]
+        )
+        sensors = self._sensors
+        diff_dt = self.dt if sensors.velocity_from_difference else 0.0
+        self._sense_params = np.array(
+            [sensors.resolution, diff_dt, self._closure_limit, self._lower, self._upper]
+        )
+        # at reset the velocity is not differenced (there is no previous sample)
+        self._reset_sense_params = self._sense_params.copy()
+        self._reset_sense_params[1] = 0.0
+        self._obs_bounds = np.stack((self._obs_low, self._obs_high))
         self._path = ref.x[:: max(1, len(ref.x) // 200)]
         self._k = -1
         self._closed = False
@@ -212,16 +220,11 @@ class Delta4TrackEnv(gym.Env):
             dq,
             q_noise,
             dq_noise,
-            self._resolution,
             q,
-            0.0,
             self._ref_block[0],
-            self._obs_low,
-            self._obs_high,
+            self._obs_bounds,
+            self._reset_sense_params,
             0.0,
-            self._closure_limit,
-            self._lower,
-            self._upper,
             self._zeros,
         )
         info = {
@@ -249,13 +252,7 @@ class Delta4TrackEnv(gym.Env):
         t = self._t
         fault_joint = self._fault_joint if t >= self._fault_start else -1
         clipped, tau, status, flags = command(
-            a,
-            self._peak,
-            fault_joint,
-            self._fault_scale,
-            self._q_meas,
-            self._dq_meas,
-            *self._safety_args,
+            a, fault_joint, self._q_meas, self._dq_meas, self._command_params
         )
         if status == STATUS_NONFINITE:
             raise ValueError(f"action must be finite, got {a.tolist()}")
@@ -274,16 +271,11 @@ class Delta4TrackEnv(gym.Env):
             dq,
             q_noise,
             dq_noise,
-            self._resolution,
             self._q_meas,
-            self._diff_dt,
             self._ref_block[k],
-            self._obs_low,
-            self._obs_high,
+            self._obs_bounds,
+            self._sense_params,
             0.0 if closure is None else closure,
-            self._closure_limit,
-            self._lower,
-            self._upper,
             clipped,
         )
         self._q_meas, self._dq_meas = q_meas, dq_meas

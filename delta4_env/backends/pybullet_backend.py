@@ -321,6 +321,14 @@ class PyBulletBackend(Backend):
         plant = self.plant
         friction = self._has_friction
         pushed = self._has_force
+        if self.substeps == 1 and not pushed:  # the default: no loop, no force bookkeeping
+            if friction:
+                tau = tau - joint_loss_torque(self._q, self._dq, *plant._loss_args)
+            self._c_torque(forces=tau.tolist())
+            self._c_step()
+            self._time += self.physics_dt
+            self._read_state()
+            return
         loss_args = plant._loss_args if friction else None
         for sub in range(self.substeps):
             if sub and friction:
