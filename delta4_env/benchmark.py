@@ -24,6 +24,7 @@ PAPER_CONTROLLERS: tuple[tuple[str, str], ...] = (
     ("SMC", "smc"),
     ("SSMC", "ssmc"),
 )
+SKIP_ROBUSTNESS = ("CTC",)
 DEFAULT_FAULT = "2:0.8@2"  # joint 2 delivers 80 % of its command from t = 2 s
 DEFAULT_PAYLOAD = 0.05  # kg added at the end-effector (README: +0.1 kg saturates the drives)
 
@@ -76,10 +77,13 @@ def plan(
         for seed in range(seeds)
         for label, spec in controllers
     ]
+    # Robustness: the paper's laws and the learned residual (the CTC row is a reference for the
+    # tracking tables only; at ~0.4 ms a step it is the slowest controller to run).
+    robust = [(label, spec) for label, spec in controllers if label not in SKIP_ROBUSTNESS]
     if fault:
         tasks += [
             Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0)
-            for label, spec in controllers
+            for label, spec in robust
         ]
     if payload:
         from delta4_env import disturbances as dist_mod
@@ -90,8 +94,10 @@ def plan(
         )
         tasks += [
             Task(f"payload +{payload:g} kg", label, spec, {**base, "disturbance": heavy}, 0)
-            for label, spec in controllers
+            for label, spec in robust
         ]
+    # the slowest runs first, so that the pool's last minute is not one long CTC episode
+    tasks.sort(key=lambda t: t.label not in SKIP_ROBUSTNESS)
     return tasks
 
 

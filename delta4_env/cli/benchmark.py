@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         }
     if robustness:
         print("\nRobustness (seed 0): mean tracking / mean sync RMSE (deg)")
-        labels = list(rows)
+        labels = [lab for lab in rows if all(lab in r for r in robustness.values())]
         print(f"{'':22s}" + "".join(f"{lab:>20s}" for lab in labels))
         for scenario, srows in robustness.items():
             cells = "".join(
