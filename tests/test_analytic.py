@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from poses import reachable_poses
 
 from delta4_env import description, kinematics
 from delta4_env.backends import analytic as an
@@ -25,17 +26,7 @@ PATHS = [False, True] if an.HAVE_NUMBA else [False]
 
 def random_poses(n: int, seed: int) -> np.ndarray:
     """Reachable poses across the workspace with joint angles inside the limits."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < n:
-        x = rng.uniform([-0.15, -0.15, -0.65, -0.6], [0.15, 0.15, -0.40, 0.6])
-        try:
-            q = kinematics.inverse(DESC, x)
-        except ValueError:
-            continue
-        if np.all(q > DESC.joint_lower) and np.all(q < DESC.joint_upper):
-            out.append(x)
-    return np.array(out)
+    return reachable_poses(DESC, n, seed)
 
 
 POSES = random_poses(50, seed=1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from poses import reachable_poses
 
 from delta4_env import description, kinematics
 from delta4_env.backends import analytic as an
@@ -24,17 +25,9 @@ DT = 1e-3
 
 def workspace_poses(n: int, seed: int) -> np.ndarray:
     """The home pose and reachable poses across the workspace, joints inside their limits."""
-    rng = np.random.default_rng(seed)
-    out = [np.asarray(DESC.home_pose, dtype=float)]
-    while len(out) < n:
-        x = rng.uniform([-0.15, -0.15, -0.62, -0.6], [0.15, 0.15, -0.42, 0.6])
-        try:
-            q = kinematics.inverse(DESC, x)
-        except ValueError:
-            continue
-        if np.all(q > DESC.joint_lower) and np.all(q < DESC.joint_upper):
-            out.append(x)
-    return np.array(out)
+    return reachable_poses(
+        DESC, n, seed, (-0.15, -0.15, -0.62, -0.6), (0.15, 0.15, -0.42, 0.6), include_home=True
+    )
 
 
 def pybullet_holding_torque(pb, q: np.ndarray, x: np.ndarray, g_ff: np.ndarray) -> np.ndarray:

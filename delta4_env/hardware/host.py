@@ -244,7 +244,8 @@ class SerialBackend(Backend):
         if st.mcu_state == McuState.ESTOP:
             raise BackendError(
                 "activate() refused: e-stop latched on the MCU "
-                f"({describe_faults(self.fault_flags)}): make the rig safe, then call clear_estop() (CLI: --clear-estop)"
+                f"({describe_faults(self.fault_flags)}): make the rig safe, then call "
+                "clear_estop() (CLI: --clear-estop)"
             )
         if st.mcu_state == McuState.FAULT:
             latched = st.fault_flags & LATCHED_FAULTS
