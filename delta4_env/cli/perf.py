@@ -129,7 +129,7 @@ def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) ->
 
 
 def measure(
-    backend: str = DEFAULT_BACKEND, steps: int = 5000, disturbance: str = "paper-rig"
+    backend: str = DEFAULT_BACKEND, steps: int = 10000, disturbance: str = "paper-rig"
 ) -> dict[str, object]:
     """All figures of ``delta4 perf`` as a dict (the JSON contract)."""
     from delta4_env.env import Delta4TrackEnv
@@ -142,7 +142,6 @@ def measure(
         control_hz = 1.0 / env.dt
     finally:
         env.close()
-    batched = None
     if backend == "analytic":
         from delta4_env.backends.analytic import batched_steps_per_second
 
@@ -161,7 +160,6 @@ def measure(
         "disturbance": disturbance,
         "steps": steps,
     }
-    del batched
     return out
 
 
