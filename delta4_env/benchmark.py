@@ -24,7 +24,9 @@ PAPER_CONTROLLERS: tuple[tuple[str, str], ...] = (
     ("SMC", "smc"),
     ("SSMC", "ssmc"),
 )
-SKIP_ROBUSTNESS = ("CTC",)
+#: Rows that are a reference for the paper tables only: not in the robustness runs, and run
+#: first because they are the slowest (CTC's model costs ~0.4 ms a step).
+REFERENCE_ROWS = ("CTC",)
 DEFAULT_FAULT = "2:0.8@2"  # joint 2 delivers 80 % of its command from t = 2 s
 DEFAULT_PAYLOAD = 0.05  # kg added at the end-effector (README: +0.1 kg saturates the drives)
 
@@ -77,9 +79,8 @@ def plan(
         for seed in range(seeds)
         for label, spec in controllers
     ]
-    # Robustness: the paper's laws and the learned residual (the CTC row is a reference for the
-    # tracking tables only; at ~0.4 ms a step it is the slowest controller to run).
-    robust = [(label, spec) for label, spec in controllers if label not in SKIP_ROBUSTNESS]
+    # Robustness: the paper's laws and the learned residual.
+    robust = [(label, spec) for label, spec in controllers if label not in REFERENCE_ROWS]
     if fault:
         tasks += [
             Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0)
@@ -96,8 +97,8 @@ def plan(
             Task(f"payload +{payload:g} kg", label, spec, {**base, "disturbance": heavy}, 0)
             for label, spec in robust
         ]
-    # the slowest runs first, so that the pool's last minute is not one long CTC episode
-    tasks.sort(key=lambda t: t.label not in SKIP_ROBUSTNESS)
+    # the slowest runs first, so that the pool does not end on one long episode
+    tasks.sort(key=lambda t: t.label not in REFERENCE_ROWS)
     return tasks
 
 

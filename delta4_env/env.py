@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from typing import Any
 
 import gymnasium as gym
@@ -36,16 +35,13 @@ from delta4_env._kernels import (
     warm_up,
 )
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
+from delta4_env.backends.base import display_available
 from delta4_env.description import RobotDescription
 from delta4_env.errors import PhysicsError
 from delta4_env.safety import SafetyLimits
 from delta4_env.trajectories import JointReference, Trajectory, joint_reference, resolve
 
 DEG2 = (180.0 / math.pi) ** 2
-
-
-def _display_available() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,7 +118,7 @@ class Delta4TrackEnv(gym.Env):
         self._zeros = np.zeros(4)
         options = dict(backend_options or {})
         # 'human' opens the PyBullet GUI when there is a display; headless it renders nothing.
-        self._human_window = render_mode == "human" and _display_available()
+        self._human_window = render_mode == "human" and display_available()
         if self._human_window:
             options["gui"] = True
         self.backend_name = backend
@@ -244,7 +240,7 @@ class Delta4TrackEnv(gym.Env):
         """
         if self._k < 0:
             raise RuntimeError("step() called before reset(): call env.reset() first")
-        if self._k >= self.reference.steps or self._ended:
+        if self._k >= self._steps or self._ended:
             raise RuntimeError("step() called after the episode ended: call env.reset()")
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):

@@ -17,6 +17,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+#: Adjacent joint pairs of the synchronization error eps = H e (eq 7), in its order.
+PAIRS: tuple[str, ...] = ("1&2", "2&3", "3&4", "4&1")
+
 
 @runtime_checkable
 class Predictor(Protocol):

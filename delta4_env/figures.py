@@ -7,9 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from delta4_env.evaluation import EpisodeTrace
+from delta4_env.evaluation import PAIRS, EpisodeTrace
 
-PAIRS = ("Joint 1&2", "Joint 2&3", "Joint 3&4", "Joint 4&1")
 STYLES = {"PID": ("k", ":"), "SPID": ("m", ":"), "SMC": ("b", ":"), "SSMC": ("r", "-")}
 
 
@@ -54,7 +53,7 @@ def paper_figures(traces: Mapping[str, EpisodeTrace], out_dir: Path) -> list[Pat
             for label, tr in traces.items():
                 y = tr.q[:, j] if fn is None else getattr(tr, fn)[:, j]
                 ax.plot(tr.t, np.degrees(y), lw=0.9, label=label, **_style(label))
-            ax.set_title(PAIRS[j] if fn == "eps" else f"Joint {j + 1}")
+            ax.set_title(f"Joint {PAIRS[j]}" if fn == "eps" else f"Joint {j + 1}")
             ax.set_ylabel("deg")
             ax.grid(alpha=0.3)
         for ax in axes[1]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
+import os
 
 import numpy as np
 
@@ -72,6 +73,11 @@ class PlantConfig:
         return joint_loss_torque(
             np.asarray(q, dtype=float), np.asarray(dq, dtype=float), *self._loss_args
         )
+
+
+def display_available() -> bool:
+    """True when a window can be opened (render_mode 'human')."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 class Backend(abc.ABC):

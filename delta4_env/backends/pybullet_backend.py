@@ -34,7 +34,7 @@ import itertools
 
 from delta4_env._kernels import joint_loss_torque
 from delta4_env.backends._closure import closure_gap
-from delta4_env.backends.base import Backend, PlantConfig
+from delta4_env.backends.base import Backend, PlantConfig, display_available
 from delta4_env.backends.urdf import ROD_SIDES, platform_urdf, robot_urdf, rod_link_name
 from delta4_env.errors import BackendError
 
@@ -49,10 +49,6 @@ def _quat_from_x(direction: np.ndarray) -> np.ndarray:
     axis = np.cross(x_axis, direction)
     quat = np.array([*axis, 1.0 + float(direction @ x_axis)])
     return quat / np.linalg.norm(quat)
-
-
-def _display_available() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -86,7 +82,7 @@ class PyBulletBackend(Backend):
         self.substeps = substeps
         self.physics_dt = self.control_dt / substeps
         mode = pybullet.GUI if gui else pybullet.DIRECT
-        if gui and not _display_available():
+        if gui and not display_available():
             raise BackendError("render_mode 'human' needs a display (DISPLAY is not set)")
         try:
             with quiet_stdout():
@@ -294,7 +290,6 @@ class PyBulletBackend(Backend):
             0.5 * d.theta_lever * np.asarray(d.half_sign) * x_dot[3], [0.0, 1.0, 0.0]
         )
         for i in range(4):
-            arm_rot = _rot_z(d.arm_azimuths[i]) @ _rot_y(q[i])
             arm_omega = dq[i] * d.tangent[i]
             rod = targets[i] - elbows[i]
             rod_vel = target_vel[i] - elbow_vel[i]
@@ -308,7 +303,6 @@ class PyBulletBackend(Backend):
                 bc.resetJointStateMultiDof(
                     self.robot, link, bc.getJointStateMultiDof(self.robot, link)[0], rel.tolist()
                 )
-            del arm_rot
         slide_vel = d.theta_lever * x_dot[3]
         base_vel = x_dot[:3] + np.array([0.0, slide_vel / 2, 0.0])
         bc.resetBaseVelocity(self.platform, base_vel.tolist(), [0.0, 0.0, 0.0])

@@ -23,8 +23,8 @@ import numpy as np
 
 from delta4_env import benchmark as bench
 from delta4_env import disturbances as dist_mod
+from delta4_env.evaluation import PAIRS
 
-PAIRS = ("1&2", "2&3", "3&4", "4&1")
 EXTRA_ROWS = (("SSMC+RL", "residual"), ("CTC", "ctc"))
 
 

@@ -15,8 +15,7 @@ import json
 import sys
 
 from delta4_env.cli.common import add_env_arguments, env_kwargs, make_policy
-
-PAIRS = ("1&2", "2&3", "3&4", "4&1")
+from delta4_env.evaluation import PAIRS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

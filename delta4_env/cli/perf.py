@@ -25,7 +25,9 @@ import time
 import numpy as np
 from numba import njit
 
+from delta4_env import description as description_mod
 from delta4_env.backends import DEFAULT_BACKEND
+from delta4_env.description import RobotDescription
 
 
 @njit(cache=True)
@@ -44,8 +46,11 @@ class JointPD:
     same units reading (volts per degree, +-8 V = the rated torque). Compiled, so that
     ``delta4 perf`` measures the environment, not the controller's numpy overhead."""
 
-    def __init__(self, kp_deg: float = 40.0, kd_deg: float = 0.2, fraction: float = 1.3 / 3.8):
-        scale = math.degrees(1.0) / 8.0 * fraction  # volts per degree -> normalized action
+    def __init__(self, description: RobotDescription, kp_deg: float = 40.0, kd_deg: float = 0.2):
+        d = description
+        # volts per degree -> normalized action: +-full-scale volts = +-full-scale torque
+        fraction = d.command_full_scale_torque / d.peak_torque
+        scale = math.degrees(1.0) / d.command_full_scale_volts * fraction
         self.kp, self.kd = kp_deg * scale, kd_deg * scale
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -115,7 +120,7 @@ def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) ->
     vec = gym.vector.AsyncVectorEnv(
         [make] * n_envs, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
     )
-    policy = JointPD()
+    policy = JointPD(description_mod.load())
     try:
         obs, _ = vec.reset(seed=0)
         for _ in range(100):
@@ -138,7 +143,7 @@ def measure(
         raise ValueError(f"--steps must be >= 100, got {steps}")
     env = Delta4TrackEnv(backend=backend, disturbance=disturbance)
     try:
-        env_rate, raw_rate = _rates(env, JointPD(), steps)
+        env_rate, raw_rate = _rates(env, JointPD(env.description), steps)
         control_hz = 1.0 / env.dt
     finally:
         env.close()
