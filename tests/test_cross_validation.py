@@ -61,6 +61,7 @@ def test_static_holding_torques_agree_within_2_percent():
             worst = max(worst, float(np.abs(held - g).max() / np.abs(g).max()))
     finally:
         pb.close()
+    print(f"static holding torques: worst relative difference {worst:.2e} over the poses")
     assert worst < 0.02  # measured: 1.5e-4 at worst
 
 
@@ -109,7 +110,9 @@ def test_open_loop_responses_agree(
             _, q_pb = open_loop(pb, x0, desc)
             excursion = np.abs(q_an - q0).max()
             assert excursion > np.radians(1.0)  # a real motion, not a static check
-            assert np.abs(q_pb - q_an).max() / excursion < tol
+            gap = np.abs(q_pb - q_an).max() / excursion
+            print(f"open loop (rod x{rod_scale:g}): gap {gap:.3f} of the excursion, tol {tol}")
+            assert gap < tol
             assert pb.closure_error() < 1e-4
     finally:
         pb.close()
