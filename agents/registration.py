@@ -1,4 +1,5 @@
-"""Registers ``residual`` (SSMC + the shipped RL residual) in the baselines registry.
+"""``residual`` (SSMC + the shipped RL residual), registered as an entry point of the group
+``delta4.controllers``.
 
 ``baselines.make("residual", dt=..., description=...)`` loads ``agents/data/residual_ssmc.zip``;
 ``path=...`` (``delta4 evaluate --controller residual:PATH``) loads another model. Importing
@@ -10,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import baselines
 from agents.config import DATA_DIR
 from agents.residual_policy import ResidualPolicy
 from delta4_env.description import RobotDescription
@@ -30,6 +30,3 @@ def residual(
 
 
 residual.display_name = "SSMC+RL"  # type: ignore[attr-defined]
-
-if NAME not in baselines.names():
-    baselines.register(NAME, residual, display_name="SSMC+RL")

@@ -8,7 +8,7 @@ study what the paper says of CTC: it needs accurate dynamic parameters. For a fa
 the torque is sent through the same analog channel as the paper's laws: u = tau / tau_fs * 8 V
 (+-8 V = +- ``command_full_scale_torque``), so CTC has the same authority.
 
-Importing this module registers ``ctc`` in the controller registry.
+Registered as ``ctc`` (entry point of the group ``delta4.controllers``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from typing import ClassVar
 import numpy as np
 
 from baselines.controller import Controller, ErrorSignals, PlainErrors
-from baselines.registry import names, register
 from delta4_env import kinematics
 from delta4_env.backends.analytic import inverse_dynamics
 from delta4_env.description import RobotDescription
@@ -86,7 +85,3 @@ class CTC(Controller):
         a = ddq_ref + self.kp * (q_ref - q) + self.kd * (dq_ref - dq)
         tau = inverse_dynamics(self.model, q, dq, a, pose)
         return tau * self._volts_per_nm, {"pose": pose}
-
-
-if "ctc" not in names():
-    register("ctc", CTC, display_name="CTC")

@@ -1,74 +1,71 @@
-"""Name -> controller factory registry: ``make("ssmc")``; other modules may ``register`` more.
+"""Controllers by name, from the entry-point group ``delta4.controllers``: ``make("ssmc")``.
 
-A factory is any callable ``factory(dt=..., description=..., **overrides)`` returning a
-:class:`baselines.controller.Policy` (the controller classes themselves are factories).
-Names are case-insensitive.
+A factory is any callable ``factory(dt=..., description=..., **options)`` returning a
+:class:`baselines.controller.Policy` (the controller classes themselves are factories); its
+``display_name`` attribute labels it in tables and plots. delta4's own (pid, spid, smc, ssmc,
+ctc, residual) are entry points of this package; a third-party package adds more with one
+``[project.entry-points."delta4.controllers"]`` line, and :func:`register` adds one at run
+time. Names are case-insensitive.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from baselines.controller import Policy
-from baselines.pid import PID, SPID
-from baselines.smc import SMC, SSMC
 from delta4_env.description import RobotDescription
+from delta4_env.plugins import Registry
 
 Factory = Callable[..., Policy]
 
-#: The paper's four controllers, in its order. :func:`names` also lists later registrations.
+#: The paper's four controllers, in its order (the rows of Tables 2 and 3).
 CONTROLLERS: tuple[str, ...] = ("pid", "spid", "smc", "ssmc")
 
-
-@dataclass(frozen=True)
-class _Entry:
-    factory: Factory
-    display_name: str
-
-
-_REGISTRY: dict[str, _Entry] = {}
-
-
-def _key(name: str) -> str:
-    if not isinstance(name, str) or not name.strip():
-        raise ValueError(f"controller name must be a non-empty string, got {name!r}")
-    return name.strip().lower()
+REGISTRY = Registry("delta4.controllers", "controller", first=CONTROLLERS)
 
 
 def register(
     name: str, factory: Factory, *, display_name: str | None = None, replace: bool = False
 ) -> None:
-    """Register ``factory`` under ``name`` (case-insensitive); ``display_name`` for plots.
+    """Register ``factory`` under ``name`` at run time; ``display_name`` for plots.
 
     Registering a taken name is a ValueError unless ``replace=True``.
     """
-    key = _key(name)
     if not callable(factory):
-        raise TypeError(f"factory for {key!r} must be callable, got {factory!r}")
-    if key in _REGISTRY and not replace:
-        raise ValueError(f"controller {key!r} is already registered")
-    label = display_name or getattr(factory, "display_name", None) or key.upper()
-    _REGISTRY[key] = _Entry(factory, str(label))
+        raise TypeError(f"factory for {name!r} must be callable, got {factory!r}")
+    if display_name is not None:
+        factory = _Labelled(factory, display_name)
+    REGISTRY.register(name, factory, replace=replace)
 
 
-def _entry(name: str) -> _Entry:
-    key = _key(name)
-    try:
-        return _REGISTRY[key]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; valid: {', '.join(names())}") from None
+class _Labelled:
+    """A factory with a display name attached (for callables that cannot take attributes)."""
+
+    def __init__(self, factory: Factory, display_name: str) -> None:
+        self.factory = factory
+        self.display_name = str(display_name)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Policy:
+        return self.factory(*args, **kwargs)
 
 
 def names() -> tuple[str, ...]:
-    """Every registered name, in registration order."""
-    return tuple(_REGISTRY)
+    """Every registered name: the paper's four first, delta4's other own, then other packages'."""
+    return REGISTRY.names()
+
+
+def factory(name: str) -> Factory:
+    """The factory registered as ``name``; ValueError listing the valid names if unknown."""
+    found = REGISTRY.load(name)
+    if not callable(found):
+        raise ValueError(f"controller {name!r} is registered as {found!r}, which is not callable")
+    return found
 
 
 def display_name(name: str) -> str:
     """The label of a registered controller, e.g. "SSMC"."""
-    return _entry(name).display_name
+    return str(getattr(factory(name), "display_name", None) or REGISTRY.key(name).upper())
 
 
 def make(
@@ -78,8 +75,4 @@ def make(
     **overrides: Any,
 ) -> Policy:
     """A fresh controller by name; ``overrides`` are gains or options (TypeError if unknown)."""
-    return _entry(name).factory(dt=dt, description=description, **overrides)
-
-
-for _cls in (PID, SPID, SMC, SSMC):
-    register(_cls.name, _cls, display_name=_cls.display_name)
+    return factory(name)(dt=dt, description=description, **overrides)

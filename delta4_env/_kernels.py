@@ -12,6 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from delta4_env.friction import joint_loss_torque
+from delta4_env.observation import DQ0, E0, EPS0, Q0, Q_REF0, REF_SIZE, SIZE
+
 STATUS_NONFINITE = -1
 FLAG_CLIPPED = 1
 FLAG_TORQUE = 2
@@ -125,10 +128,10 @@ def observe(
     obs_low: np.ndarray,
     obs_high: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-    """Observation [q, dq, q_ref, dq_ref, ddq_ref, e, eps] (float32, clipped to its Box) from
+    """Observation (layout of :mod:`delta4_env.observation`, float32, clipped to its Box) from
     the measured state; the true tracking error e = q_ref - q, eps = H e (eq 7), and their
-    squared norms |e|^2, |eps|^2 (rad^2)."""
-    obs = np.empty(28, dtype=np.float32)
+    squared norms |e|^2, |eps|^2 (rad^2). ``ref_row`` = [q_ref, dq_ref, ddq_ref]."""
+    obs = np.empty(SIZE, dtype=np.float32)
     e = np.empty(4)
     eps = np.empty(4)
     em = np.empty(4)
@@ -138,13 +141,13 @@ def observe(
     for j in range(4):
         n = (j + 1) % 4
         eps[j] = e[j] - e[n]
-        obs[j] = q_meas[j]
-        obs[4 + j] = dq_meas[j]
-        obs[20 + j] = em[j]
-        obs[24 + j] = em[j] - em[n]
-    for j in range(12):
-        obs[8 + j] = ref_row[j]
-    for j in range(28):
+        obs[Q0 + j] = q_meas[j]
+        obs[DQ0 + j] = dq_meas[j]
+        obs[E0 + j] = em[j]
+        obs[EPS0 + j] = em[j] - em[n]
+    for j in range(REF_SIZE):
+        obs[Q_REF0 + j] = ref_row[j]
+    for j in range(SIZE):
         if not obs[j] >= obs_low[j]:  # also maps NaN to the lower bound
             obs[j] = obs_low[j]
         elif obs[j] > obs_high[j]:
@@ -171,27 +174,6 @@ def termination(
         if q[j] < lower or q[j] > upper:
             return TERM_JOINT_LIMIT, j
     return TERM_NONE, -1
-
-
-@njit(cache=True)
-def joint_loss_torque(
-    q: np.ndarray,
-    dq: np.ndarray,
-    coulomb: np.ndarray,
-    viscous: np.ndarray,
-    stribeck_velocity: float,
-    ripple_amplitude: np.ndarray,
-    ripple_periods: float,
-    ripple_phase: np.ndarray,
-) -> np.ndarray:
-    """Friction (eq 5's tau_f: Coulomb smoothed by tanh, viscous) plus torque ripple (N*m)."""
-    out = np.empty(4)
-    for j in range(4):
-        t = coulomb[j] * np.tanh(dq[j] / stribeck_velocity) + viscous[j] * dq[j]
-        if ripple_periods != 0.0:
-            t += ripple_amplitude[j] * np.sin(ripple_periods * q[j] + ripple_phase[j])
-        out[j] = t
-    return out
 
 
 @njit(cache=True)
@@ -229,7 +211,7 @@ def sense(
 ):
     """:func:`measure`, :func:`observe` and :func:`termination` in one call, plus |a|^2.
 
-    ``bounds`` = the observation Box (2, 28); ``params`` = [resolution, diff_dt, max_closure,
+    ``bounds`` = the observation Box (2, SIZE); ``params`` = [resolution, diff_dt, max_closure,
     lower, upper]. Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2, q_meas, dq_meas, term_code,
     term_joint).
     """
@@ -249,8 +231,9 @@ def warm_up() -> None:
     MCU's 5 ms watchdog between ``reset()`` and the first ``step()``.
     """
     z4 = np.zeros(4)
-    z28 = np.zeros(28, dtype=np.float32)
+    zobs = np.zeros(SIZE, dtype=np.float32)
     command(z4, -1, z4, z4, np.array([1.0, 1.0, 1.0, -1.0, 1.0, 1.0]))
-    bounds = np.stack((z28 - 1, z28 + 1))
-    sense(z4, z4, z4, z4, z4, np.zeros(12), bounds, np.array([0.0, 0.0, 1.0, -1.0, 1.0]), 0.0, z4)
-    joint_loss_torque(z4, z4, z4, z4, 1.0, z4, 0.0, z4)
+    bounds = np.stack((zobs - 1, zobs + 1))
+    params = np.array([0.0, 0.0, 1.0, -1.0, 1.0])
+    sense(z4, z4, z4, z4, z4, np.zeros(REF_SIZE), bounds, params, 0.0, z4)
+    joint_loss_torque(z4, z4, np.ones(18))

@@ -174,6 +174,16 @@ class SensorModel:
     env's seeded generator.
     """
 
+    @classmethod
+    def none(cls) -> SensorModel:
+        """No quantization, no differencing, no noise: the state as the backend reports it."""
+        model = cls.__new__(cls)
+        model.resolution = 0.0
+        model.velocity_from_difference = False
+        model.angle_std = model.velocity_std = 0.0
+        model.active = False
+        return model
+
     def __init__(self, desc: RobotDescription, dist: Disturbances) -> None:
         counts = dist.encoder_counts_per_rev
         resolution = desc.encoder_resolution if counts is None else 2.0 * math.pi / counts

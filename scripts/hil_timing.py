@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     port = args.port
     if port is None:
         proc, port = start_emulator(args)
-    host = SerialBackend(
+    host = SerialBackend.from_port(
         port,
         desc,
         1e-3,

@@ -21,7 +21,7 @@ from delta4_env.errors import PhysicsError
 DESC = description.load()
 HOME = np.asarray(DESC.home_pose, dtype=float)
 Q_HOME = kinematics.inverse(DESC, HOME)
-PATHS = [False, True] if an.HAVE_NUMBA else [False]
+PATHS = [False, True]
 
 
 def random_poses(n: int, seed: int) -> np.ndarray:
@@ -45,11 +45,7 @@ def ballistic_start() -> tuple[np.ndarray, np.ndarray]:
 # (integrator, dt, tolerance on max |E(t) - E(0)| / kinetic energy at t = 0). Measured:
 # euler 6.8e-5 at 1e-5 s (first order), ros2 9.3e-8 at 1e-4 s (second order); the numpy path
 # (no numba) uses dt 10x larger to stay quick: euler 6.8e-4, ros2 9.4e-6.
-ENERGY_CASES = (
-    [("euler", 1e-5, 3e-4), ("ros2", 1e-4, 3e-7)]
-    if an.HAVE_NUMBA
-    else [("euler", 1e-4, 3e-3), ("ros2", 1e-3, 3e-5)]
-)
+ENERGY_CASES = [("euler", 1e-5, 3e-4), ("ros2", 1e-4, 3e-7)]
 
 
 @pytest.mark.parametrize(("integrator", "dt", "tol"), ENERGY_CASES)
@@ -302,7 +298,6 @@ def test_friction_mirrors_the_plant_slot():
     np.testing.assert_allclose(slope, fd, rtol=1e-5)
 
 
-@pytest.mark.skipif(not an.HAVE_NUMBA, reason="numba unavailable or disabled")
 @pytest.mark.parametrize("integrator", ["euler", "ros2"])
 def test_kernel_matches_the_numpy_path(integrator: str):
     """The compiled kernel and the kinematics-based numpy path (which calls the plant's
@@ -363,7 +358,7 @@ def test_ros2_is_second_order_accurate():
             b.step((g0 + 0.1 * np.sin(2 * np.pi * 3 * k * 1e-3 + phase))[None])
         return b.q[0].copy()
 
-    ref = run("ros2", 64 if an.HAVE_NUMBA else 16)
+    ref = run("ros2", 64)
     e1, e2 = (np.abs(run("ros2", s) - ref).max() for s in (1, 2))
     assert 3.0 < e1 / e2 < 5.0
     assert np.abs(run("euler", 1) - ref).max() > 100 * e1
@@ -421,8 +416,10 @@ def test_strict_backend_raises_physics_error():
     be = an.AnalyticBackend(PlantConfig(DESC))
     be.reset(Q_HOME, np.zeros(4), HOME)
     be.step(an.gravity_torque(DESC, Q_HOME, HOME))
-    with pytest.raises(PhysicsError, match="robot 0 of 1: the state became non-finite"):
-        be.step(np.array([0.0, np.inf, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="torque command must be finite"):
+        be.step(np.array([0.0, np.inf, 0.0, 0.0]))  # refused before stepping (the contract)
+    with pytest.raises(PhysicsError, match="robot 0 of 1: forward kinematics"):
+        be.step(np.array([0.0, 1e150, 0.0, 0.0]))  # finite, but the loops cannot follow
 
 
 # ---- the Backend slot ------------------------------------------------------------------------

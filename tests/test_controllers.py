@@ -571,20 +571,22 @@ def test_registry_makes_the_four_controllers_case_insensitively():
 
 
 def test_register_adds_a_controller(monkeypatch):
-    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    monkeypatch.setattr(registry.REGISTRY, "_runtime", {})
 
     def factory(dt=1e-3, description=None, **overrides):
         return baselines.PID(
             PIDGains(kp=1, ki=1, kd=1), dt=dt, description=description, **overrides
         )
 
-    baselines.register("CTC", factory, display_name="CTC")
-    assert "ctc" in baselines.names()
-    assert baselines.display_name("ctc") == "CTC"
-    assert baselines.make("ctc").gains.kp == (1.0,) * 4
+    baselines.register("MyPID", factory, display_name="My PID")
+    assert "mypid" in baselines.names()
+    assert baselines.display_name("mypid") == "My PID"
+    assert baselines.make("mypid").gains.kp == (1.0,) * 4
     with pytest.raises(ValueError, match="already registered"):
+        baselines.register("mypid", factory)
+    with pytest.raises(ValueError, match="already registered"):  # an entry point's name
         baselines.register("ctc", factory)
-    baselines.register("ctc", baselines.SMC, replace=True)
-    assert isinstance(baselines.make("ctc"), baselines.SMC)
-    assert baselines.display_name("ctc") == "SMC"  # taken from the factory
+    baselines.register("mypid", baselines.SMC, replace=True)
+    assert isinstance(baselines.make("mypid"), baselines.SMC)
+    assert baselines.display_name("mypid") == "SMC"  # taken from the factory
     assert baselines.CONTROLLERS == ("pid", "spid", "smc", "ssmc")

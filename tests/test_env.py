@@ -13,7 +13,6 @@ import pytest
 
 import delta4_env  # noqa: F401  (registers Delta4Track-v0)
 from delta4_env.env import Delta4TrackEnv
-from delta4_env.errors import BackendError
 
 SHORT = {"duration": 0.5, "disturbance": "none"}
 
@@ -62,12 +61,13 @@ def test_gym_make_works_in_a_fresh_interpreter(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip().splitlines()[-1] == "Delta4Track-v0 (28,) float32 Delta4TrackEnv"
+    assert result.stdout.strip().splitlines()[-1] == "Delta4Track-v0 (28,) float32 Delta4Env"
 
 
 def test_registered_in_the_gymnasium_registry():
     assert "Delta4Track-v0" in gym.registry
-    assert gym.spec("Delta4Track-v0").entry_point == "delta4_env.env:Delta4TrackEnv"
+    assert gym.spec("Delta4Track-v0").entry_point == "delta4_env.env:Delta4Env"
+    assert gym.spec("Delta4Track-v0").kwargs == {"task": "track"}
 
 
 def test_gymnasium_check_env_passes_with_zero_warnings():
@@ -188,7 +188,7 @@ def test_close_twice_is_a_no_op():
     e.close()
     with pytest.raises(RuntimeError, match="closed"):
         e.reset(seed=0)
-    with pytest.raises(BackendError):
+    with pytest.raises(RuntimeError, match="closed"):
         e.step(np.zeros(4))
 
 

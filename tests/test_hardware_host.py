@@ -49,7 +49,7 @@ class Rig:
 
     def connect(self, **options: object) -> SerialBackend:
         options.setdefault("reset_tolerance", None)
-        self.host = SerialBackend(self.emu.device, DESC, DT, **options)
+        self.host = SerialBackend.from_port(self.emu.device, DESC, DT, **options)
         return self.host
 
     def close(self) -> None:
@@ -173,7 +173,7 @@ def test_non_finite_never_reaches_the_wire(rig: Rig, bad: float) -> None:
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     host.step(np.zeros(4))
     before = rig.emu.stats()
-    with pytest.raises(BackendError, match="non-finite"):
+    with pytest.raises(ValueError, match="must be finite"):
         host.step(np.array([0.0, bad, 0.0, 0.0]))
     after = rig.emu.stats()
     assert after.torque_commands == before.torque_commands
@@ -329,7 +329,7 @@ def test_configure_times_out_without_firmware(rig: Rig) -> None:
 
 
 def test_missing_port() -> None:
-    host = SerialBackend("/dev/does-not-exist-delta4", DESC)
+    host = SerialBackend.from_port("/dev/does-not-exist-delta4", DESC)
     with pytest.raises(BackendError, match="cannot open serial port"):
         host.configure()
 
@@ -425,7 +425,7 @@ def test_with_pybullet_plant() -> None:
     plant = pb.PyBulletBackend(PlantConfig(description=DESC), DT)
     emu = Emulator(plant, DESC, watchdog_periods=TOLERANT)
     emu.start()
-    host = SerialBackend(emu.device, DESC, DT)
+    host = SerialBackend.from_port(emu.device, DESC, DT)
     try:
         q_home = plant.joint_state()[0]
         host.reset(q_home, np.zeros(4), np.asarray(DESC.home_pose))
@@ -474,7 +474,7 @@ def _spawn_hil(*args: str) -> tuple[subprocess.Popen, str]:
 def test_cli_hil_serves_and_exits_cleanly(sig: signal.Signals) -> None:
     proc, device = _spawn_hil("--corrupt-frames", "0.01")
     try:
-        host = SerialBackend(device, DESC, DT, reset_tolerance=None)
+        host = SerialBackend.from_port(device, DESC, DT, reset_tolerance=None)
         host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
         _pd(host, host.joint_state()[0], 200)
         host.close()
@@ -490,7 +490,7 @@ def test_cli_hil_serves_and_exits_cleanly(sig: signal.Signals) -> None:
 def test_cli_hil_killed_is_a_dead_link() -> None:
     proc, device = _spawn_hil()
     try:
-        host = SerialBackend(device, DESC, DT, reset_tolerance=None)
+        host = SerialBackend.from_port(device, DESC, DT, reset_tolerance=None)
         host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
         _pd(host, host.joint_state()[0], 50)
         proc.kill()

@@ -9,6 +9,7 @@ process, (j) closure error over the paper circle at 1x and 5x speed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -306,10 +307,12 @@ def test_g_reloading_in_one_client_gets_the_new_description(backend):
     first = rod_joint_origins(backend.robot)
     np.testing.assert_allclose(first[:, 0], DESC.upper_arm_length / 2, atol=1e-12)
     longer = DESC.with_changes(upper_arm_length=DESC.upper_arm_length + 0.01)
-    backend.description = longer
-    robot, _ = backend._load_bodies()
-    second = rod_joint_origins(robot)
+    pose = np.array([0.0, 0.0, -0.5, 0.0])
+    plant = dataclasses.replace(backend.plant, description=longer)
+    backend.reset(kinematics.inverse(longer, pose), np.zeros(4), pose, plant=plant)
+    second = rod_joint_origins(backend.robot)  # the same client, the new model
     np.testing.assert_allclose(second[:, 0], longer.upper_arm_length / 2, atol=1e-12)
+    assert backend.closure_error() < 1e-9
 
 
 # ---- (h) the closure measurement ---------------------------------------------------------------

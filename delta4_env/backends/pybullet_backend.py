@@ -32,11 +32,11 @@ with quiet_stdout():  # PyBullet prints its build banner on stdout at import
 
 import itertools
 
-from delta4_env._kernels import joint_loss_torque
 from delta4_env.backends._closure import closure_gap
-from delta4_env.backends.base import Backend, PlantConfig, display_available
+from delta4_env.backends.base import Backend, Episode, PlantConfig, display_available
 from delta4_env.backends.urdf import ROD_SIDES, platform_urdf, robot_urdf, rod_link_name
 from delta4_env.errors import BackendError
+from delta4_env.friction import joint_loss_torque
 
 CONSTRAINT_MAX_FORCE = 1e5  # N; PyBullet's default 500 N lets loops open silently
 GLOBAL_ERP = 0.2
@@ -71,19 +71,22 @@ class PyBulletBackend(Backend):
         plant: PlantConfig,
         control_dt: float = 1e-3,
         substeps: int = 1,
+        *,
+        render_mode: str | None = None,
         solver_iterations: int = 50,
-        gui: bool = False,
     ) -> None:
-        super().__init__(control_dt)
-        if not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        self.plant = plant
-        self.description = plant.description
-        self.substeps = substeps
+        super().__init__(plant, control_dt, substeps, render_mode=render_mode)
+        if isinstance(solver_iterations, bool) or not (
+            isinstance(solver_iterations, int) and solver_iterations >= 1
+        ):
+            raise ValueError(
+                f"solver_iterations must be an integer >= 1, got {solver_iterations!r}"
+            )
         self.physics_dt = self.control_dt / substeps
+        self.solver_iterations = solver_iterations
+        # 'human' opens the GUI when there is a display; headless it renders nothing
+        gui = render_mode == "human" and display_available()
         mode = pybullet.GUI if gui else pybullet.DIRECT
-        if gui and not display_available():
-            raise BackendError("render_mode 'human' needs a display (DISPLAY is not set)")
         try:
             with quiet_stdout():
                 self._client: BulletClient | None = BulletClient(connection_mode=mode)
@@ -91,30 +94,45 @@ class PyBulletBackend(Backend):
             kind = "GUI" if gui else "DIRECT"
             raise BackendError(f"cannot open a PyBullet {kind} client: {exc}") from None
         self._gui = gui
+        self._cid = self._client._client
+        self._build()
+
+    def _build(self) -> None:
+        """Load the bodies of the current description and close the loops (a fresh world)."""
         bc = self._client
+        bc.resetSimulation()
         bc.setGravity(0.0, 0.0, GRAVITY)
         bc.setPhysicsEngineParameter(
             fixedTimeStep=self.physics_dt,
-            numSolverIterations=solver_iterations,
+            numSolverIterations=self.solver_iterations,
             numSubSteps=0,
             erp=GLOBAL_ERP,
             deterministicOverlappingPairs=1,
         )
-        self._cid = bc._client
         with quiet_stdout():
             self.robot, self.platform = self._load_bodies()
+        self._built_for = self.description
         self._index_joints()
         self._disable_default_motors()
         self._disable_collisions()
         self._tie_loops()
-        self._has_friction = plant.has_friction
-        self._has_force = any(plant.external_force.force)
         self._time = 0.0
         self._q = np.zeros(4)
         self._dq = np.zeros(4)
         self._rod_quats = np.zeros((8, 4))
         self._is_reset = False
+        self._plant_changed(self.plant)
         self._bind_hot_path()
+
+    def _plant_changed(self, previous: PlantConfig) -> None:
+        """Friction, ripple and force are read from the plant each step; a new description
+        (other masses or lengths) rebuilds the bodies."""
+        plant = self.plant
+        self._has_friction = plant.has_friction
+        self._has_force = any(plant.external_force.force)
+        self._loss = plant.loss_parameters
+        if plant.description != self._built_for:
+            self._build()
 
     def _bind_hot_path(self) -> None:
         """Bind the per-step PyBullet calls once (BulletClient's __getattr__ costs ~2 us a call)."""
@@ -236,7 +254,7 @@ class PyBulletBackend(Backend):
             self.constraint_ids.append(cid)
 
     # ---- Backend API -------------------------------------------------------------------
-    def reset(self, q: np.ndarray, dq: np.ndarray, pose: np.ndarray) -> None:
+    def _reset(self, episode: Episode) -> None:
         """Place every body consistently with the IK at ``pose`` (rods and slide included).
 
         Joint velocities ``dq`` are imposed on the arms; rods and platform get the matching
@@ -244,9 +262,7 @@ class PyBulletBackend(Backend):
         """
         bc = self._require()
         d = self.description
-        q = np.asarray(q, dtype=float)
-        dq = np.asarray(dq, dtype=float)
-        pose = np.asarray(pose, dtype=float)
+        q, dq, pose = episode.q, episode.dq, episode.pose
         x_dot = np.linalg.solve(kinematics.jacobian(d, pose, q), dq) if np.any(dq) else None
         elbows = kinematics.elbow_points(d, q)
         targets = kinematics.platform_points(d, pose)
@@ -308,27 +324,26 @@ class PyBulletBackend(Backend):
         bc.resetBaseVelocity(self.platform, base_vel.tolist(), [0.0, 0.0, 0.0])
         bc.resetJointState(self.platform, self.slide_id, d.theta_lever * pose[3], slide_vel)
 
-    def step(self, tau: np.ndarray) -> None:
+    def _step(self, tau: np.ndarray) -> None:
         """Apply ``tau`` (N*m) for one control period (``substeps`` physics steps)."""
         if not self._is_reset:
             raise BackendError("PyBullet backend stepped before reset() (or after close())")
-        plant = self.plant
         friction = self._has_friction
         pushed = self._has_force
         if self.substeps == 1 and not pushed:  # the default: no loop, no force bookkeeping
             if friction:
-                tau = tau - joint_loss_torque(self._q, self._dq, *plant._loss_args)
+                tau = tau - joint_loss_torque(self._q, self._dq, self._loss)
             self._c_torque(forces=tau.tolist())
             self._c_step()
             self._time += self.physics_dt
             self._read_state()
             return
-        loss_args = plant._loss_args if friction else None
+        plant = self.plant
         for sub in range(self.substeps):
             if sub and friction:
                 self._read_state()
-            tau_net = tau - joint_loss_torque(self._q, self._dq, *loss_args) if friction else tau
-            self._c_torque(forces=tau_net)
+            tau_net = tau - joint_loss_torque(self._q, self._dq, self._loss) if friction else tau
+            self._c_torque(forces=tau_net.tolist())
             if pushed:
                 force = plant.external_force.at(self._time)
                 if force is not None:  # at the platform centre, between the two halves

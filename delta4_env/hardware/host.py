@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from delta4_env.backends.base import Backend
+from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.description import RobotDescription
 from delta4_env.errors import BackendError
 from delta4_env.hardware.link import LinkError, SerialLink
@@ -91,14 +91,18 @@ class SerialBackend(Backend):
 
     name = "serial"
     simulated = False
+    argument = "port"
+    usage = "serial:PORT"
 
     def __init__(
         self,
-        port: str,
-        description: RobotDescription,
+        plant: PlantConfig,
         control_dt: float = 1e-3,
-        timeout: float = 0.1,
+        substeps: int = 1,
         *,
+        port: str,
+        render_mode: str | None = None,
+        timeout: float = 0.1,
         baudrate: int = 2_000_000,
         reset_tolerance: float | None = 0.05,
         approach_speed: float | None = 0.3,
@@ -110,11 +114,15 @@ class SerialBackend(Backend):
         busy_wait: bool = False,
         history: int = 200_000,
     ) -> None:
-        super().__init__(control_dt)
+        super().__init__(plant, control_dt, substeps, render_mode=render_mode)
+        if substeps != 1:
+            raise ValueError("the serial backend has no substeps (the MCU runs its own loop)")
+        if render_mode == "rgb_array":
+            raise ValueError("the serial backend cannot render: use render_mode=None")
+        description = plant.description
         if not (math.isfinite(timeout) and timeout > control_dt):
             raise ValueError(f"timeout must exceed control_dt ({control_dt} s), got {timeout!r}")
         self.port = port
-        self.description = description
         self.timeout = float(timeout)
         self.reset_tolerance = reset_tolerance
         if approach_speed is not None and not (
@@ -156,6 +164,20 @@ class SerialBackend(Backend):
         self.steps = 0
         self.missed_replies = 0
         self.mcu_frames_lost = 0
+
+    @classmethod
+    def from_port(
+        cls,
+        port: str,
+        description: RobotDescription | None = None,
+        control_dt: float = 1e-3,
+        **options: Any,
+    ) -> SerialBackend:
+        """The rig on ``port`` described by ``description`` (default: the shipped one)."""
+        from delta4_env.description import load
+
+        desc = load() if description is None else description
+        return cls(PlantConfig(desc), control_dt, port=port, **options)
 
     # ---- lifecycle -----------------------------------------------------------------------
     @property
@@ -333,8 +355,9 @@ class SerialBackend(Backend):
         self.close()
 
     # ---- Backend API ---------------------------------------------------------------------
-    def reset(self, q: np.ndarray, dq: np.ndarray, pose: np.ndarray) -> None:
+    def _reset(self, episode: Episode) -> None:
         """Check the robot is near ``q`` (it cannot be placed there), then activate."""
+        q = episode.q
         if self._state == Lifecycle.ERROR:
             raise BackendError(f"reset() refused in ERROR ({self.last_error}): call reconnect()")
         self.configure()
@@ -393,7 +416,18 @@ class SerialBackend(Backend):
             integral = np.clip(integral + error * dt, -0.01, 0.01)
             self.step(kp * error - kd * self._dq + ki * integral)
 
-    def step(self, tau: np.ndarray) -> None:
+    def step(self, tau: Any) -> None:
+        """Refuse a bad command before anything is sent (the contract), and, this being a real
+        robot, treat it as a host fault: e-stop, ERROR (nothing re-activates by itself)."""
+        try:
+            tau = check_torque(tau)
+        except ValueError as exc:
+            if self._state == Lifecycle.ACTIVE:
+                self._fail(exc)
+            raise
+        self._step(tau)
+
+    def _step(self, tau: np.ndarray) -> None:
         """Send ``tau`` (N*m) at the next period boundary; the joint state is the MCU's reply.
 
         Refused (BackendError) unless ACTIVE. Any exception in here sends an e-stop and leaves
@@ -405,12 +439,12 @@ class SerialBackend(Backend):
                 "(call activate() or reset())"
             )
         try:
-            self._step(tau)
+            self._send_torque(tau)
         except BaseException as exc:
             self._fail(exc)
             raise
 
-    def _step(self, tau: np.ndarray) -> None:
+    def _send_torque(self, tau: np.ndarray) -> None:
         cmd = np.asarray(tau, dtype=float)
         if cmd.shape != (4,):
             raise BackendError(f"torque command must have shape (4,), got {cmd.shape}")

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from delta4_env.backends.base import Backend
+from delta4_env.backends.base import Backend, Episode, PlantConfig
+from delta4_env.description import load
 from delta4_env.errors import PhysicsError
 
 
@@ -17,7 +18,7 @@ class DoubleIntegratorBackend(Backend):
     simulated = True
 
     def __init__(self, control_dt: float = 1e-3, inertia: float = 0.01, damping: float = 0.0):
-        super().__init__(control_dt)
+        super().__init__(PlantConfig(load()), control_dt)
         if not inertia > 0.0 or not damping >= 0.0:
             raise ValueError("inertia must be > 0 and damping >= 0")
         self.inertia = float(inertia)
@@ -27,13 +28,12 @@ class DoubleIntegratorBackend(Backend):
         self.steps = 0
         self.last_tau = np.zeros(4)
 
-    def reset(self, q: np.ndarray, dq: np.ndarray, pose: np.ndarray) -> None:
-        self._q = np.array(q, dtype=float)
-        self._dq = np.array(dq, dtype=float)
+    def _reset(self, episode: Episode) -> None:
+        self._q = episode.q.copy()
+        self._dq = episode.dq.copy()
         self.steps = 0
 
-    def step(self, tau: np.ndarray) -> None:
-        tau = np.asarray(tau, dtype=float)
+    def _step(self, tau: np.ndarray) -> None:
         self.last_tau = tau.copy()
         self._dq = self._dq + self.control_dt * (tau - self.damping * self._dq) / self.inertia
         self._q = self._q + self.control_dt * self._dq

@@ -37,7 +37,7 @@ pytestmark = [
 
 @pytest.fixture
 def rig():
-    host = SerialBackend(PORT, DESC, 1e-3, reset_tolerance=None, torque_scale=0.2)
+    host = SerialBackend.from_port(PORT, DESC, 1e-3, reset_tolerance=None, torque_scale=0.2)
     host.configure()
     if host.mcu_state == S.ESTOP:  # left latched by the previous session's close()
         host.clear_estop()

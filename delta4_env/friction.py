@@ -1,0 +1,56 @@
+"""The plant's joint losses, written once: eq (5)'s friction tau_f plus the drives' torque ripple.
+
+    tau_loss_i = c_i tanh(dq_i / v_s) + b_i dq_i + A_i sin(N q_i + phi_i)
+
+Coulomb friction c_i smoothed by tanh over the Stribeck velocity v_s, viscous friction b_i, and
+the drive's torque ripple (cogging) of amplitude A_i with N periods per motor revolution and
+phase phi_i. Every backend and the analytic kernel call :func:`joint_loss` (compiled inline);
+the implicit integrators also use its slope d tau_loss / d dq.
+
+Parameters are packed in one float64 vector (:attr:`PlantConfig.loss_parameters`), layout:
+``[c(4), b(4), v_s, A(4), N, phi(4)]`` (:data:`SIZE` = 18 entries).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+COULOMB, VISCOUS, STRIBECK, RIPPLE_AMPLITUDE, RIPPLE_PERIODS, RIPPLE_PHASE = 0, 4, 8, 9, 13, 14
+SIZE = 18
+
+
+@njit(cache=True, nogil=True, inline="always")
+def joint_loss(j: int, q: float, dq: float, p: np.ndarray) -> tuple[float, float]:
+    """(tau_loss, d tau_loss / d dq) of joint ``j`` at (q, dq), parameters ``p`` (layout above)."""
+    cou = p[COULOMB + j]
+    th = math.tanh(dq / p[STRIBECK]) if cou != 0.0 else 0.0
+    tau = cou * th + p[VISCOUS + j] * dq
+    amp, periods = p[RIPPLE_AMPLITUDE + j], p[RIPPLE_PERIODS]
+    if periods != 0.0 and amp != 0.0:
+        tau += amp * math.sin(periods * q + p[RIPPLE_PHASE + j])
+    return tau, cou / p[STRIBECK] * (1.0 - th * th) + p[VISCOUS + j]
+
+
+@njit(cache=True, nogil=True)
+def joint_loss_torque(q: np.ndarray, dq: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """tau_loss (4,) N*m of one robot."""
+    out = np.empty(4)
+    for j in range(4):
+        out[j] = joint_loss(j, q[j], dq[j], p)[0]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def joint_loss_batch(q: np.ndarray, dq: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tau_loss and its slope, each (N, 4), for N robots with parameters ``p`` (N, 18)."""
+    n = q.shape[0]
+    tau = np.empty((n, 4))
+    slope = np.empty((n, 4))
+    for r in range(n):
+        row = p[r]
+        for j in range(4):
+            tau[r, j], slope[r, j] = joint_loss(j, q[r, j], dq[r, j], row)
+    return tau, slope

@@ -1,0 +1,151 @@
+"""``Delta4Reach-v0``: point-to-point moves between random reachable targets, with a payload.
+
+Each episode draws ``targets`` + 1 poses (x, y, z, theta) uniformly in a box of the workspace,
+redrawn until the whole path is reachable within the joint limits, and moves between them along
+straight lines with a minimum-jerk timing, s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5, over
+``move_time`` s, each followed by ``hold_time`` s at the target. The joint reference of the
+path (IK eq 3 and its exact derivatives) is the observation's q_ref, so the paper's laws act on
+this task unchanged. The platform carries ``payload`` kg (default 0.05).
+
+Reward: -(w_position |p - p*|^2 [mm^2] + w_theta (theta - theta*)^2 [deg^2] + w_effort |a|^2)
+with (p*, theta*) the target of the current move and (p, theta) the platform's true pose.
+``info``: ``target`` (4,), ``target_index``, ``position_error_m``, ``theta_error_rad`` and
+``reached`` (within ``tolerance`` = (1 mm, 0.5 deg)).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from delta4_env.description import RobotDescription
+from delta4_env.errors import UnreachablePoseError
+from delta4_env.tasks.base import Task, check_weight
+from delta4_env.trajectories import Derivatives, JointReference, Trajectory, joint_reference
+
+if TYPE_CHECKING:
+    from delta4_env.backends.base import Backend
+
+#: Default box the targets are drawn from: x, y, z (m) and theta (rad), (low, high) each.
+WORKSPACE = ((-0.10, 0.10), (-0.10, 0.10), (-0.56, -0.44), (-0.3, 0.3))
+
+
+def minimum_jerk_path(waypoints: np.ndarray, move_time: float, hold_time: float) -> Trajectory:
+    """Straight segments between ``waypoints`` (m+1, 4), each a minimum-jerk move of
+    ``move_time`` s followed by ``hold_time`` s at rest, with exact derivatives."""
+    points = np.asarray(waypoints, dtype=float)
+    segment = move_time + hold_time
+
+    def f(t: np.ndarray) -> Derivatives:
+        t = np.asarray(t, dtype=float)
+        i = np.clip((t // segment).astype(int), 0, len(points) - 2)
+        tau = np.clip((t - i * segment) / move_time, 0.0, 1.0)
+        moving = ((t - i * segment) < move_time)[..., None]
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        ds = 30 * tau**2 * (1 - tau) ** 2 / move_time
+        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / move_time**2
+        delta = points[i + 1] - points[i]
+        x = points[i] + s[..., None] * delta
+        return (
+            x,
+            np.where(moving, ds[..., None] * delta, 0.0),
+            np.where(moving, dds[..., None] * delta, 0.0),
+        )
+
+    return Trajectory("reach", segment * (len(points) - 1), f, "minimum-jerk point-to-point")
+
+
+class ReachTask(Task):
+    """Reach ``targets`` random poses in turn, carrying a payload."""
+
+    name: ClassVar[str] = "reach"
+    env_id: ClassVar[str] = "Delta4Reach-v0"
+    default_payload: ClassVar[float] = 0.05
+
+    def __init__(
+        self,
+        description: RobotDescription,
+        dt: float,
+        *,
+        targets: int = 3,
+        move_time: float = 1.0,
+        hold_time: float = 0.5,
+        workspace: tuple[tuple[float, float], ...] = WORKSPACE,
+        position_weight: float = 1.0,
+        theta_weight: float = 1.0,
+        effort_weight: float = 0.0,
+        tolerance: tuple[float, float] = (1e-3, math.radians(0.5)),
+    ) -> None:
+        super().__init__(description, dt)
+        if isinstance(targets, bool) or not isinstance(targets, int) or not 1 <= targets <= 1000:
+            raise ValueError(f"targets must be an integer in 1..1000, got {targets!r}")
+        for label, value in (("move_time", move_time), ("hold_time", hold_time)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{label} must be a number of seconds >= 0, got {value!r}")
+        if move_time < 10 * dt:
+            raise ValueError(f"move_time must be at least 10 control periods, got {move_time!r}")
+        box = np.asarray(workspace, dtype=float)
+        if box.shape != (4, 2) or not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
+            raise ValueError(f"workspace must be 4 (low, high) pairs, got {workspace!r}")
+        self.targets = targets
+        self.move_time, self.hold_time = float(move_time), float(hold_time)
+        self.workspace = box
+        self._w = (
+            check_weight("position", position_weight) * 1e6,  # per mm^2
+            check_weight("theta", theta_weight) * (180.0 / math.pi) ** 2,  # per deg^2
+            check_weight("effort", effort_weight),
+        )
+        self.tolerance = (float(tolerance[0]), float(tolerance[1]))
+        self.segment_steps = round((self.move_time + self.hold_time) / dt)
+        self.waypoints = np.zeros((targets + 1, 4))
+
+    def reset(self, rng: np.random.Generator) -> JointReference:
+        """Draw reachable waypoints (start and targets) and the episode's joint reference."""
+        low, high = self.workspace[:, 0], self.workspace[:, 1]
+        for _ in range(200):
+            points = rng.uniform(low, high, size=(self.targets + 1, 4))
+            path = minimum_jerk_path(points, self.move_time, self.hold_time)
+            try:
+                ref = joint_reference(self.description, path, path.period, self.dt)
+            except UnreachablePoseError:
+                continue
+            self.waypoints = points
+            self._goals = np.repeat(points[1:], self.segment_steps, axis=0)
+            self._reference = ref
+            return ref
+        raise UnreachablePoseError(
+            f"reach: no reachable path found in 200 draws from the workspace {self.workspace}"
+        )
+
+    def target(self, k: int) -> np.ndarray:
+        """The target pose of the move that step ``k`` belongs to."""
+        return self._goals[min(max(k - 1, 0), len(self._goals) - 1)]
+
+    def reward(
+        self, k: int, e2: float, eps2: float, a2: float, backend: Backend
+    ) -> tuple[float, dict[str, Any]]:
+        goal = self.target(k)
+        pose = backend.platform_pose()
+        dp = pose[:3] - goal[:3]
+        p2 = float(dp @ dp)
+        dth = float(pose[3] - goal[3])
+        w_pos, w_th, w_eff = self._w
+        r_pos, r_th, r_eff = -w_pos * p2, -w_th * dth * dth, -w_eff * a2
+        reward = r_pos + r_th + r_eff
+        perr = math.sqrt(p2)
+        return (reward if reward > -1e12 else -1e12), {
+            "target": goal,
+            "target_index": min((k - 1) // self.segment_steps, self.targets - 1),
+            "position_error_m": perr,
+            "theta_error_rad": dth,
+            "reached": perr <= self.tolerance[0] and abs(dth) <= self.tolerance[1],
+            "reward_position": r_pos,
+            "reward_theta": r_th,
+            "reward_effort": r_eff,
+        }
+
+    def path_points(self) -> np.ndarray:
+        """The straight path between the waypoints."""
+        return self.reference.x[:: max(1, len(self.reference.x) // 200), :3]
