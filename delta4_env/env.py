@@ -242,7 +242,7 @@ class Delta4Env(gym.Env):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         backend = self.backend
         try:
-            backend._step(tau)  # tau comes from the command kernel: finite, (4,), float64
+            backend.step(tau)
         except (PhysicsError, BackendError) as exc:  # a diverged model or a stopped robot
             return self._broken(str(exc), tau)
         k = self._k = self._k + 1
