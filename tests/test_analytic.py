@@ -463,3 +463,23 @@ def test_benchmark_helpers_run():
     rate = an.batched_steps_per_second(8, steps=8)
     assert rate > 0.0
     assert an.benchmark(4, steps=8)["single_step_us"] > 0.0
+
+
+def test_the_episode_seed_reaches_the_analytic_plant():
+    """Regression: the analytic backend read its plant once, at construction, so the per-seed
+    ripple phases of paper-rig never reached it and every seed gave the same episode (main at
+    390766d: `delta4 evaluate --controller ssmc --backend analytic --seed 0` and `--seed 1`
+    were bit-identical). Uses only the env's public API, so it runs on that commit too."""
+    import baselines
+    from delta4_env.env import Delta4TrackEnv
+    from delta4_env.evaluation import run_episode
+
+    env = Delta4TrackEnv(backend="analytic", duration=0.3, disturbance="paper-rig")
+    try:
+        runs = [
+            run_episode(env, baselines.make("ssmc", dt=env.dt), seed=s).tracking_rmse_deg
+            for s in (0, 1)
+        ]
+    finally:
+        env.close()
+    assert runs[0] != runs[1]

@@ -153,18 +153,29 @@ def check_vector(value: Any, name: str, size: int = 4) -> np.ndarray:
     return a
 
 
+#: |tau| above this (N*m) is refused as outside any physical range (the drives peak at 3.8).
+TORQUE_RANGE = 1e6
+
+
 def check_torque(tau: Any) -> np.ndarray:
     """Joint torques (4,) N*m as float64, or ValueError before anything is stepped.
 
-    The common case (a float64 (4,) array, as the env's command kernel returns it) costs one
-    dot product; anything else goes through :func:`check_vector`.
+    The common case (a float64 (4,) array, as the env's command kernel returns it) costs four
+    comparisons; anything else goes through :func:`check_vector`. NaN, inf and |tau| above
+    :data:`TORQUE_RANGE` are refused.
     """
     if type(tau) is np.ndarray and tau.dtype == np.float64 and tau.shape == (4,):
-        if math.isfinite(tau @ tau):
+        t0, t1, t2, t3 = tau.tolist()
+        r = TORQUE_RANGE
+        if -r < t0 < r and -r < t1 < r and -r < t2 < r and -r < t3 < r:  # False for NaN
             return tau
-        if np.all(np.isfinite(tau)):  # finite but |tau|^2 overflowed: absurd, still refused
-            raise ValueError(f"torque command is out of any physical range: {tau.tolist()}")
-    return check_vector(tau, "torque command")
+    a = check_vector(tau, "torque command")
+    if np.any(np.abs(a) >= TORQUE_RANGE):
+        raise ValueError(
+            f"torque command is out of any physical range (|tau| < {TORQUE_RANGE:g} N*m): "
+            f"{a.tolist()}"
+        )
+    return a
 
 
 class Backend(abc.ABC):
