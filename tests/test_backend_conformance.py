@@ -188,10 +188,8 @@ def test_each_plant_effect_is_measured(name: str, effect: str, request) -> None:
     be = _make(name, nominal, request)
     try:
         base = _rollout(be, q0, torques)
-        if effect == "payload":
-            q_start = kinematics.inverse(disturbed.description, POSE)
-        else:
-            q_start = q0
+        payload = effect == "payload"
+        q_start = kinematics.inverse(disturbed.description, POSE) if payload else q0
         other = _rollout(be, q_start, torques, plant=disturbed)
         pose_other = be.platform_pose()
         again = _rollout(be, q0, torques, plant=nominal)  # back to the nominal plant
