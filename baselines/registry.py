@@ -10,6 +10,7 @@ time. Names are case-insensitive.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -74,5 +75,19 @@ def make(
     description: RobotDescription | None = None,
     **overrides: Any,
 ) -> Policy:
-    """A fresh controller by name; ``overrides`` are gains or options (TypeError if unknown)."""
-    return factory(name)(dt=dt, description=description, **overrides)
+    """A fresh controller by name; ``overrides`` are gains or options (TypeError if unknown).
+
+    ``gains`` may be a gains object of the controller, or the path of a ``gains.toml``
+    (:mod:`baselines.gains_file`, e.g. written by ``delta4 tune``) made for the same controller.
+    """
+    build = factory(name)
+    gains = overrides.get("gains")
+    if isinstance(gains, str | os.PathLike):
+        from baselines.gains_file import load_gains
+
+        owner, overrides["gains"] = load_gains(gains)
+        if owner != REGISTRY.key(name):
+            raise ValueError(
+                f"gains file {os.fspath(gains)} holds {owner!r} gains, not {REGISTRY.key(name)!r}"
+            )
+    return build(dt=dt, description=description, **overrides)

@@ -13,9 +13,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from delta4_env.description import RobotDescription
+    from delta4_env.trajectories import JointReference
 
 #: Adjacent joint pairs of the synchronization error eps = H e (eq 7), in its order.
 PAIRS: tuple[str, ...] = ("1&2", "2&3", "3&4", "4&1")
@@ -32,6 +36,31 @@ class Predictor(Protocol):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]: ...
+
+
+@runtime_checkable
+class Delta4Core(Protocol):
+    """What evaluation, the CLI and the residual wrapper read from ``env.unwrapped``: the
+    control period, the robot description and the current episode's joint reference.
+    :class:`delta4_env.env.Delta4Env` provides it; so can any env that mimics it."""
+
+    dt: float
+    description: RobotDescription
+
+    @property
+    def reference(self) -> JointReference: ...
+
+
+def core(env: Any) -> Delta4Core:
+    """``env.unwrapped`` checked against :class:`Delta4Core` (TypeError naming what is missing)."""
+    base = getattr(env, "unwrapped", env)
+    if not isinstance(base, Delta4Core):
+        missing = [a for a in ("dt", "description", "reference") if not hasattr(base, a)]
+        raise TypeError(
+            f"{type(base).__name__} is not a delta4 environment (it lacks {', '.join(missing)}): "
+            "wrap a delta4_env.env.Delta4Env"
+        )
+    return base
 
 
 @dataclasses.dataclass
@@ -77,10 +106,15 @@ def rmse(errors: np.ndarray) -> np.ndarray:
 def run_episode(
     env: Any, policy: Predictor, seed: int | None = 0, record: bool = False
 ) -> EpisodeResult:
-    """Roll ``policy`` out for one episode of ``env`` (a Delta4Track env, wrapped or not)."""
+    """Roll ``policy`` out for one episode of ``env`` (a delta4 env, wrapped or not).
+
+    The RMSEs cover every step the robot completed: an episode that a backend ends early (a
+    diverged model, a stopped robot) is scored up to the stop, and its ``termination_reason``
+    says why.
+    """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
-    base = env.unwrapped
+    base = core(env)
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
@@ -98,6 +132,9 @@ def run_episode(
         )
         episode_start = np.zeros((1,), dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
+        if terminated and not np.all(np.isfinite(info["tracking_error"])):
+            reason = info.get("termination_reason")  # the step never completed: not scored
+            break
         e[k] = info["tracking_error"]
         eps[k] = info["sync_error"]
         c = info.get("closure_error_m")

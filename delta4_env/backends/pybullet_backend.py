@@ -463,13 +463,18 @@ class PyBulletBackend(Backend):
         if path_points is not None and len(path_points):
             v = np.asarray(view).reshape(4, 4).T
             pm = np.asarray(proj).reshape(4, 4).T
-            pts = np.c_[np.asarray(path_points)[:, :3], np.ones(len(path_points))]
-            clip = pts @ (pm @ v).T
+            pts = np.asarray(path_points, dtype=float)[:, :3]
+            if len(pts) > 1:  # a polyline: sample each segment at ~1 px
+                seg = np.linspace(0.0, 1.0, 8, endpoint=False)
+                pts = np.concatenate(
+                    [(a + seg[:, None] * (b - a)) for a, b in itertools.pairwise(pts)] + [pts[-1:]]
+                )
+            clip = np.c_[pts, np.ones(len(pts))] @ (pm @ v).T
             ndc = clip[:, :2] / clip[:, 3:4]
             cols = ((ndc[:, 0] + 1) / 2 * (width - 1)).round().astype(int)
             rows = ((1 - ndc[:, 1]) / 2 * (height - 1)).round().astype(int)
-            for dr in (0, 1):
-                for dc in (0, 1):
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
                     r, c = rows + dr, cols + dc
                     ok = (r >= 0) & (r < height) & (c >= 0) & (c < width) & (clip[:, 3] > 0)
                     rgb[r[ok], c[ok]] = (220, 30, 30)

@@ -32,6 +32,23 @@ def _bar_visual(length: float, radius: float, rgba: str) -> str:
     )
 
 
+def _base_visual(desc: RobotDescription) -> str:
+    """The fixed base, drawn only: a plate above the motor axes and one block per motor."""
+    plate_r = desc.base_radius + 0.05
+    grey = '<material name="base"><color rgba="0.35 0.38 0.42 1"/></material>'
+    out = [
+        f'<visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><cylinder length="0.012" '
+        f'radius="{plate_r:.9g}"/></geometry>{grey}</visual>'
+    ]
+    for i, alpha in enumerate(desc.arm_azimuths):
+        bx, by, _ = desc.base_points[i]
+        out.append(
+            f'<visual><origin xyz="{bx:.9g} {by:.9g} 0.02" rpy="0 0 {alpha:.9g}"/>'
+            f'<geometry><box size="0.06 0.08 0.05"/></geometry>{grey}</visual>'
+        )
+    return "".join(out)
+
+
 def rod_link_name(arm: int, side: int) -> str:
     """Name of rod ``side`` (0 or 1) of arm ``arm`` (0..3)."""
     return f"rod{arm + 1}{side + 1}"
@@ -45,7 +62,9 @@ def robot_urdf(desc: RobotDescription) -> str:
     lower = desc.joint_lower - math.radians(5.0)
     upper = desc.joint_upper + math.radians(5.0)
     parts = ['<?xml version="1.0"?>', f'<robot name="{desc.name}-arms">']
-    parts.append(f'<link name="frame">{_inertial(1.0, 1e-3, 1e-3, 1e-3)}</link>')
+    parts.append(
+        f'<link name="frame">{_inertial(1.0, 1e-3, 1e-3, 1e-3)}{_base_visual(desc)}</link>'
+    )
     for i, alpha in enumerate(desc.arm_azimuths):
         bx, by, _ = desc.base_points[i]
         arm = f"upper_arm{i + 1}"

@@ -5,40 +5,72 @@ With ``--json`` stdout holds exactly one JSON object::
     {"controller", "trajectory", "backend", "duration_s", "steps", "tracking_rmse_deg": [4],
      "sync_rmse_deg": [4], "max_closure_error_mm", "terminated", "wall_s", ...}
 
-(extra keys: "seed", "disturbance", "fault", "termination_reason").
+(extra keys: "seed", "disturbance", "fault", "payload_kg", "gains", "termination_reason",
+"video" (with ``--video``: the file, its duration and frame rate), "link" (a backend's
+diagnostics when it has any, e.g. the serial link's frame counts)). A number that does not
+exist (no step completed) is ``null``, never a bare NaN.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
-from delta4_env.cli.common import add_env_arguments, env_kwargs, make_policy
+from delta4_env.cli.common import add_env_arguments, controller_help, env_kwargs, make_policy
 from delta4_env.evaluation import PAIRS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="score one controller on one trajectory (eq 37 RMSE)")
+    p.add_argument("--controller", default="ssmc", help=controller_help("ssmc"))
     p.add_argument(
-        "--controller",
-        default="ssmc",
-        help="pid, spid, smc, ssmc (default), or a registered name such as residual[:PATH]",
+        "--gains",
+        default=None,
+        metavar="TOML",
+        help="the controller's gains from a file (written by delta4 tune; default Table 1)",
     )
     add_env_arguments(p)
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="PATH.mp4",
+        help="record the episode (real-time playback, ~30 fps; needs the video extra)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
+
+
+def _finite(values: list[float]) -> list[float | None]:
+    return [v if math.isfinite(v) else None for v in values]
 
 
 def run(args: argparse.Namespace) -> int:
     from delta4_env.env import Delta4TrackEnv
     from delta4_env.evaluation import run_episode
 
-    env = Delta4TrackEnv(**env_kwargs(args))
+    video = None
+    if args.video is not None:
+        from delta4_env.video import check_video_path
+
+        video = check_video_path(args.video)
+    kwargs = env_kwargs(args)
+    if video is not None:
+        kwargs["render_mode"] = "rgb_array"
+    env = Delta4TrackEnv(**kwargs)
     try:
-        policy = make_policy(args.controller, env)
-        result = run_episode(env, policy, seed=args.seed)
+        policy = make_policy(args.controller, env, args.gains)
+        scored = env
+        if video is not None:
+            from delta4_env.video import RecordEpisodeVideo
+
+            scored = RecordEpisodeVideo(env, video)
+        result = run_episode(scored, policy, seed=args.seed)
+        link = env.backend.diagnostics()
     finally:
+        if video is not None:
+            scored.close()
         env.close()
     record = {
         "controller": args.controller,
@@ -46,18 +78,27 @@ def run(args: argparse.Namespace) -> int:
         "backend": args.backend,
         "duration_s": round(result.duration_s, 9),
         "steps": result.steps,
-        "tracking_rmse_deg": result.tracking_rmse_deg,
-        "sync_rmse_deg": result.sync_rmse_deg,
+        "tracking_rmse_deg": _finite(result.tracking_rmse_deg),
+        "sync_rmse_deg": _finite(result.sync_rmse_deg),
         "max_closure_error_mm": result.max_closure_error_mm,
         "terminated": result.terminated,
         "wall_s": round(result.wall_s, 3),
         "seed": args.seed,
         "disturbance": args.disturbance,
         "fault": args.fault,
+        "payload_kg": args.payload,
+        "gains": args.gains,
         "termination_reason": result.termination_reason,
     }
+    if link:
+        record["link"] = link
+    if video is not None:
+        from delta4_env.video import video_metadata
+
+        meta = video_metadata(video)
+        record["video"] = {"path": str(video), "duration_s": meta["duration_s"], "fps": meta["fps"]}
     if args.json:
-        json.dump(record, sys.stdout)
+        json.dump(record, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
         return 0
     print(
@@ -77,4 +118,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"max loop-closure error: {'n/a' if closure is None else f'{closure:.4f} mm'}")
     if result.terminated:
         print(f"terminated early: {result.termination_reason}")
+    if link:
+        print("link: " + ", ".join(f"{k} {v}" for k, v in link.items()))
+    if video is not None:
+        v = record["video"]
+        print(f"video: {v['path']} ({v['duration_s']:.2f} s at {v['fps']:.2f} fps)")
     return 0
