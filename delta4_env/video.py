@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -61,14 +62,16 @@ class RecordEpisodeVideo(RecordVideo):
         if not (math.isfinite(fps) and fps > 0 and control_hz > 0):
             raise VideoError(f"cannot record at {fps!r} fps from an env at {control_hz!r} Hz")
         self.frame_every = max(1, round(control_hz / fps))
-        super().__init__(
-            env,
-            video_folder=str(target.parent if str(target.parent) else "."),
-            name_prefix=target.stem,
-            episode_trigger=lambda episode: episode == 0,
-            fps=control_hz / self.frame_every,
-            disable_logger=True,
-        )
+        with warnings.catch_warnings():  # "overwriting existing videos": we write one file
+            warnings.simplefilter("ignore")
+            super().__init__(
+                env,
+                video_folder=str(target.parent if str(target.parent) else "."),
+                name_prefix=target.stem,
+                episode_trigger=lambda episode: episode == 0,
+                fps=control_hz / self.frame_every,
+                disable_logger=True,
+            )
         self.path = target
         self._steps = 0
 

@@ -60,7 +60,10 @@ class JointPD:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("perf", help="simulation speed: raw physics, env, real-time factor, vector")
-    p.add_argument("--backend", default=DEFAULT_BACKEND, help="pybullet (default) or analytic")
+    from delta4_env.cli.common import add_backend_argument, add_description_argument
+
+    add_backend_argument(p)
+    add_description_argument(p)
     p.add_argument(
         "--steps",
         type=int,
@@ -109,18 +112,25 @@ def _rates(env, policy: JointPD, steps: int, blocks: int = 5) -> tuple[float, fl
     return float(np.median(env_rates)), float(np.median(raw_rates))
 
 
-def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) -> float:
+def _vector_rate(
+    backend: str, disturbance: str, steps: int, n_envs: int = 2, description: str | None = None
+) -> float:
     import gymnasium as gym
 
     def make():
         import delta4_env  # noqa: F401  (registers the id in the worker)
 
-        return gym.make("delta4_env:Delta4Track-v0", backend=backend, disturbance=disturbance)
+        return gym.make(
+            "delta4_env:Delta4Track-v0",
+            backend=backend,
+            disturbance=disturbance,
+            description=description,
+        )
 
     vec = gym.vector.AsyncVectorEnv(
         [make] * n_envs, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
     )
-    policy = JointPD(description_mod.load())
+    policy = JointPD(description_mod.load(description))
     try:
         obs, _ = vec.reset(seed=0)
         for _ in range(100):
@@ -134,14 +144,17 @@ def _vector_rate(backend: str, disturbance: str, steps: int, n_envs: int = 2) ->
 
 
 def measure(
-    backend: str = DEFAULT_BACKEND, steps: int = 10000, disturbance: str = "paper-rig"
+    backend: str = DEFAULT_BACKEND,
+    steps: int = 10000,
+    disturbance: str = "paper-rig",
+    description: str | None = None,
 ) -> dict[str, object]:
     """All figures of ``delta4 perf`` as a dict (the JSON contract)."""
     from delta4_env.env import Delta4TrackEnv
 
     if steps < 100:
         raise ValueError(f"--steps must be >= 100, got {steps}")
-    env = Delta4TrackEnv(backend=backend, disturbance=disturbance)
+    env = Delta4TrackEnv(backend=backend, disturbance=disturbance, description=description)
     try:
         env_rate, raw_rate = _rates(env, JointPD(env.description), steps)
         control_hz = 1.0 / env.dt
@@ -152,7 +165,10 @@ def measure(
 
         vector_envs, vector_rate = 256, batched_steps_per_second(256)
     else:
-        vector_envs, vector_rate = 2, _vector_rate(backend, disturbance, max(steps // 2, 100))
+        vector_envs, vector_rate = (
+            2,
+            _vector_rate(backend, disturbance, max(steps // 2, 100), description=description),
+        )
     out = {
         "backend": backend,
         "control_hz": control_hz,
@@ -169,7 +185,7 @@ def measure(
 
 
 def run(args: argparse.Namespace) -> int:
-    result = measure(args.backend, args.steps, args.disturbance)
+    result = measure(args.backend, args.steps, args.disturbance, args.description)
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
