@@ -1,0 +1,135 @@
+"""``delta4 robustness``: Monte-Carlo robustness study on Ray Tune (docs/studies.md).
+
+    delta4 robustness --controllers pid,spid,smc,ssmc[,residual] --samples N --out DIR
+                      [--backend B] [--trajectory T] [--duration S] [--seed S]
+                      [--address HOST:PORT] [--workers K] [--chunk C] [--recheck R]
+                      [--resume] [--json]
+
+Writes DIR/robustness.json (printed with ``--json``, exactly one JSON object on stdout),
+DIR/robustness.csv, DIR/ecdf.png and DIR/paired.png; a progress line per finished trial on
+stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_study_arguments(p: argparse.ArgumentParser, default_backend: str) -> None:
+    """--backend --trajectory --duration --address --workers --resume --description."""
+    p.add_argument(
+        "--backend",
+        default=default_backend,
+        help="simulated backend (pybullet, analytic, ...; default %(default)s)",
+    )
+    p.add_argument(
+        "--trajectory",
+        default="circle",
+        help="built-in name (circle, figure8, helix, pick_and_place) or module:attr",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="seconds per episode (default: one period of the trajectory)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="HOST:PORT",
+        help="an existing Ray cluster (ray start --head); default: an embedded local Ray",
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="at most K trials at once (default: all CPUs)"
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue the killed study in --out (Tuner.restore)"
+    )
+    p.add_argument("--description", default=None, metavar="TOML", help="robot description file")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "robustness",
+        help="Monte-Carlo robustness of the controllers over a scenario distribution (Ray Tune)",
+    )
+    p.add_argument(
+        "--controllers",
+        default="pid,spid,smc,ssmc",
+        help="comma-separated controllers (default %(default)s; residual[:PATH] too)",
+    )
+    p.add_argument("--samples", type=int, required=True, help="number of scenarios N (>= 1)")
+    p.add_argument("--out", required=True, help="study directory (Ray's storage_path)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario draws (default 0)")
+    p.add_argument(
+        "--chunk", type=int, default=None, help="scenarios per trial (default: ~8 trials a worker)"
+    )
+    p.add_argument(
+        "--recheck",
+        type=int,
+        default=None,
+        help="scenarios re-run on PyBullet off PyBullet (default min(8, N); 0: none)",
+    )
+    p.add_argument(
+        "--no-batch", action="store_true", help="analytic backend: one env per episode, unbatched"
+    )
+    add_study_arguments(p, "pybullet")
+    p.add_argument("--json", action="store_true", help="print robustness.json on stdout")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from delta4_env.studies import robustness
+
+    config = robustness.RobustnessConfig(
+        controllers=[c for c in args.controllers.split(",") if c.strip()],
+        samples=args.samples,
+        backend=args.backend,
+        trajectory=args.trajectory,
+        duration=args.duration,
+        seed=args.seed,
+        chunk=args.chunk,
+        recheck=args.recheck,
+        batched=not args.no_batch,
+        description=args.description,
+    )
+    doc = robustness.run(
+        config,
+        args.out,
+        address=args.address,
+        workers=args.workers,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    if args.json:
+        json.dump(doc, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(
+        f"delta4 robustness: {doc['samples']} scenarios x {len(doc['controllers'])} controllers "
+        f"on {doc['backend']} in {doc['wall_s']:.1f} s ({doc['trials_run']} trials run) -> "
+        f"{args.out}/robustness.json"
+    )
+    print(f"{'':10s} {'tracking median [CI95]':>30s} {'sync median [CI95]':>30s} {'sat':>5s} fail")
+    for name, c in doc["controllers"].items():
+        t, s = c["tracking_rmse_deg"], c["sync_rmse_deg"]
+        print(
+            f"{name:10s} {_ci(t):>30s} {_ci(s):>30s} {c['saturated_fraction']:5.2f} {c['failed']}"
+        )
+    for label, p in doc["paired"].items():
+        lo, hi = p["ci95_sync_win_rate"]
+        print(
+            f"{label}: tracking win rate {p['tracking_win_rate']:.3f}, sync win rate "
+            f"{p['sync_win_rate']:.3f} [{lo:.3f}, {hi:.3f}]"
+        )
+    return 0
+
+
+def _ci(summary: dict) -> str:
+    if summary["median"] is None:
+        return "n/a"
+    lo, hi = summary["ci95"]
+    return f"{summary['median']:.4f} [{lo:.4f}, {hi:.4f}]"

@@ -1,0 +1,81 @@
+"""``delta4 tune``: gain search (Optuna TPE through Ray Tune's OptunaSearch), docs/studies.md.
+
+    delta4 tune --controller NAME --trajectory T --trials N --out DIR
+                [--objective tracking|sync|sum] [--backend B] [--seeds K] [--duration S]
+                [--address HOST:PORT] [--workers K] [--resume] [--json]
+
+Writes DIR/gains.toml (read by ``baselines.gains_file.load_gains``, ``--gains FILE``),
+DIR/report.json, DIR/report.md (Table 1 vs the tuned gains on every built-in trajectory,
+re-checked on PyBullet) and DIR/report.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from delta4_env.cli.robustness import add_study_arguments
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from delta4_env.studies.tune import BOUNDS, OBJECTIVES
+
+    p = sub.add_parser("tune", help="tune a controller's gains (Optuna TPE on Ray Tune)")
+    p.add_argument("--controller", required=True, help=f"controller to tune: {', '.join(BOUNDS)}")
+    p.add_argument("--trials", type=int, required=True, help="search trials N (>= 1)")
+    p.add_argument("--out", required=True, help="study directory (Ray's storage_path)")
+    p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default="sum",
+        help="minimize tracking RMSE, sync RMSE or their sum (default %(default)s)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=2, help="episodes per trial, seeds 0..K-1 (default 2)"
+    )
+    p.add_argument(
+        "--recheck-seeds",
+        type=int,
+        default=3,
+        help="episodes per trajectory in the PyBullet re-check (default 3)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
+    add_study_arguments(p, "analytic")
+    p.add_argument("--json", action="store_true", help="print report.json on stdout")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from delta4_env.studies import tune
+
+    config = tune.TuneConfig(
+        controller=args.controller,
+        trials=args.trials,
+        trajectory=args.trajectory,
+        objective=args.objective,
+        backend=args.backend,
+        seeds=args.seeds,
+        duration=args.duration,
+        seed=args.seed,
+        recheck_seeds=args.recheck_seeds,
+        description=args.description,
+    )
+    doc = tune.run(
+        config,
+        args.out,
+        address=args.address,
+        workers=args.workers,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    if args.json:
+        json.dump(doc, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(
+        f"delta4 tune: {doc['trials_finished']} trials in {doc['search_wall_s']:.1f} s -> "
+        f"{args.out}/gains.toml"
+    )
+    sys.stdout.write(tune.report_markdown(doc))
+    return 0
