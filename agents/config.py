@@ -59,6 +59,7 @@ class TrainConfig:
     backend: str = "pybullet"
     disturbance: str = "paper-rig"
     trajectory: str = "circle"
+    description: str | None = None  # robot description file; None: the shipped one
     duration: float | None = None  # s per training episode; None: one trajectory period
     random_trajectories: float = 0.0  # probability that an episode uses a random trajectory
     random_pool: int = 8  # how many random trajectories per env process

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from agents import features as feat
+from agents.mixing import mix, residual_offset
 from agents.residual_wrapper import check_alpha, check_rate_divider
 from delta4_env.description import RobotDescription
 from delta4_env.errors import Delta4Error
@@ -219,10 +220,9 @@ class ResidualPolicy:
             if episode_start is not None and np.asarray(episode_start).reshape(-1)[0]:
                 self._count[0] = 0
             if self._count[0] % self.rate_divider == 0:
-                self._offset = self.alpha * self.actor(self.features(obs))
+                self._offset = residual_offset(self.alpha, self.actor(self.features(obs)))
             self._count[0] += 1
-            applied = np.asarray(base_action, dtype=np.float64) + self._offset
-            return np.clip(applied, -1.0, 1.0, out=applied).astype(np.float32), state
+            return mix(base_action, self._offset)[0].astype(np.float32), state
         n = obs.shape[0]
         if self._count.shape[0] != n:
             self.reset_counters(n)
@@ -230,10 +230,9 @@ class ResidualPolicy:
             self._count[np.asarray(episode_start, dtype=bool).reshape(n)] = 0
         due = self._count % self.rate_divider == 0
         if due.any():
-            self._offset[due] = self.alpha * self.actor(self.features(obs[due]))
+            self._offset[due] = residual_offset(self.alpha, self.actor(self.features(obs[due])))
         self._count += 1
-        applied = np.asarray(base_action, dtype=np.float64) + self._offset
-        return np.clip(applied, -1.0, 1.0, out=applied).astype(np.float32), state
+        return mix(base_action, self._offset)[0].astype(np.float32), state
 
     def reset_counters(self, n: int) -> None:
         self._count = np.zeros(n, dtype=np.int64)

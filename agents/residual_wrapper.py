@@ -22,6 +22,8 @@ import numpy as np
 
 from agents import features as feat
 from agents.config import DEFAULT_ALPHA
+from agents.mixing import mix, residual_offset
+from delta4_env.evaluation import core
 
 
 def check_alpha(alpha: Any) -> float:
@@ -57,8 +59,8 @@ def make_base(base: Any, env: gym.Env) -> Any:
     if isinstance(base, str):
         import baselines
 
-        core = env.unwrapped
-        return baselines.make(base, dt=core.dt, description=core.description)
+        base_env = core(env)
+        return baselines.make(base, dt=base_env.dt, description=base_env.description)
     if not (hasattr(base, "predict") and hasattr(base, "reset")):
         raise ValueError(
             f"base must be a controller name or a policy with predict/reset, got {base!r}"
@@ -92,7 +94,7 @@ class ResidualWrapper(gym.Wrapper):
         self.rate_divider = check_rate_divider(rate_divider)
         self.base_name = base if isinstance(base, str) else type(base).__name__.lower()
         self.base = make_base(base, env)
-        self.features = feat.ResidualFeatures(env.unwrapped.description, features)
+        self.features = feat.ResidualFeatures(core(env).description, features)
         self.observation_space = self.features.observation_space
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._obs: np.ndarray | None = None
@@ -116,7 +118,7 @@ class ResidualWrapper(gym.Wrapper):
         r = check_residual(action)
         residual = np.clip(r, -1.0, 1.0)
         residual_clipped = bool(np.any(residual != r))
-        offset = self.alpha * residual
+        offset = residual_offset(self.alpha, residual)
         total = 0.0
         applied_clipped = False
         terminated = truncated = False
@@ -125,9 +127,8 @@ class ResidualWrapper(gym.Wrapper):
         inner = 0
         for inner in range(1, self.rate_divider + 1):  # noqa: B007 - inner is reported
             base_action, _ = self.base.predict(self._obs)
-            raw = np.asarray(base_action, dtype=np.float64) + offset
-            applied = np.clip(raw, -1.0, 1.0)
-            applied_clipped |= bool(np.any(applied != raw))
+            applied, clipped = mix(base_action, offset)
+            applied_clipped |= clipped
             obs, reward, terminated, truncated, info = self.env.step(applied)
             self._obs = obs
             total += float(reward)

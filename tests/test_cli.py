@@ -86,7 +86,7 @@ def test_evaluate_accepts_a_user_trajectory_from_pythonpath(tmp_path):
         (("evaluate", "--trajectory", "nope"), "unknown trajectory 'nope'"),
         (("evaluate", "--trajectory", "no_such_module:f"), "cannot import trajectory module"),
         (("evaluate", "--disturbance", "storm"), "unknown disturbance preset 'storm'"),
-        (("evaluate", "--backend", "mujoco"), "unknown backend 'mujoco'"),
+        (("evaluate", "--backend", "gazebo"), "unknown backend 'gazebo'; valid: pybullet, analytic"),
         (
             ("evaluate", "--backend", "serial:/dev/does-not-exist", "--duration", "0.1"),
             "/dev/does-not-exist",

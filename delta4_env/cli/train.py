@@ -25,7 +25,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     d = TrainConfig(out="")
     p = sub.add_parser("train", help="train a residual RL policy on top of a classical controller")
-    p.add_argument("--base", default="ssmc", help="base controller (default %(default)s)")
+    from delta4_env.cli.common import add_description_argument, backend_help, controller_help
+
+    p.add_argument("--base", default="ssmc", help="base controller, " + controller_help("ssmc"))
     p.add_argument("--algo", choices=ALGOS, default="sac", help="SB3 algorithm (default sac)")
     p.add_argument(
         "--steps", type=int, default=d.steps, help="agent steps over all envs (default %(default)s)"
@@ -38,14 +40,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--backend",
         default=DEFAULT_BACKEND,
-        help="training simulator: pybullet (default) or analytic (evaluations always "
-        "use --eval-backend)",
+        help="training simulator, " + backend_help() + "; evaluations use --eval-backend",
     )
     p.add_argument(
         "--eval-backend",
         default="pybullet",
         help="backend of the periodic evaluations (default %(default)s)",
     )
+    p.add_argument(
+        "--trajectory",
+        default=d.trajectory,
+        help="training (and evaluation) trajectory: a built-in name or module:attr "
+        "(default %(default)s)",
+    )
+    add_description_argument(p)
     p.add_argument(
         "--n-envs",
         type=int,
@@ -127,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         eval_backend=args.eval_backend,
         disturbance=args.disturbance,
+        trajectory=args.trajectory,
+        description=args.description,
         random_trajectories=args.random_trajectories,
         features=[g.strip() for g in args.features.split(",") if g.strip()],
         eval_freq=args.eval_freq,
@@ -138,11 +148,13 @@ def run(args: argparse.Namespace) -> int:
         else "",
     )
     import baselines
-    from delta4_env.cli.common import load_plugins
+    from delta4_env import description as description_mod
+    from delta4_env.trajectories import resolve
 
-    load_plugins()
-    baselines.make(args.base)  # an unknown base fails here, with the valid names
+    desc = description_mod.load(args.description)  # a bad file fails here, named
+    baselines.make(args.base, description=desc)  # an unknown base fails here, with the names
     dist_mod.preset(args.disturbance)
+    resolve(args.trajectory)  # an unknown trajectory fails before any process starts
     result = train(config, resume=args.resume, hyperparameter_file=args.hyperparameters)
     last = result.evaluations[-1] if result.evaluations else None
     print(

@@ -1,0 +1,99 @@
+"""The SB3 model of a run: algorithm, constructor arguments from the YAML, zeroed output layer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.config import OWN_KEYS, ConfigError, TrainConfig
+from agents.training.envs import gamma_for
+
+
+def algorithm_class(algo: str) -> Any:
+    import stable_baselines3 as sb3
+
+    return {"sac": sb3.SAC, "td3": sb3.TD3, "ppo": sb3.PPO}[algo]
+
+
+def sb3_kwargs(config: TrainConfig, hyper: dict[str, Any], n_envs: int) -> dict[str, Any]:
+    """The SB3 constructor arguments from the YAML (our own keys removed, gamma derived)."""
+    kwargs = {k: v for k, v in hyper.items() if k not in OWN_KEYS}
+    kwargs["gamma"] = gamma_for(config, hyper)
+    kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})
+    if config.algo == "td3":
+        kwargs["action_noise"] = td3_noise(hyper, n_envs)
+    if config.algo == "ppo" and "n_steps" in kwargs:
+        # the YAML's n_steps is per rollout over all envs; SB3's is per env
+        kwargs["n_steps"] = max(1, int(kwargs["n_steps"]) // n_envs)
+    return kwargs
+
+
+def td3_noise(hyper: dict[str, Any], n_envs: int) -> Any:
+    from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
+
+    sigma = float(hyper.get("action_noise_std", 0.1))
+    noise = NormalActionNoise(np.zeros(4), sigma * np.ones(4))
+    return VectorizedActionNoise(noise, n_envs) if n_envs > 1 else noise
+
+
+def zero_output_layer(model: Any, init_log_std: float | None = None) -> None:
+    """Start the policy at a zero residual: its output layer's weights and bias = 0.
+
+    SAC: ``actor.mu`` = 0 (mean 0, deterministic action tanh(0) = 0) and ``actor.log_std``
+    weights 0 with bias ``init_log_std`` (a state-independent start). TD3: the last Linear of
+    ``actor.mu`` = 0, copied to ``actor_target``. PPO: ``action_net`` = 0.
+    """
+    import torch as th
+
+    algo = type(model).__name__.lower()
+    with th.no_grad():
+        if algo == "sac":
+            layers = [model.actor.mu]
+            if init_log_std is not None and isinstance(model.actor.log_std, th.nn.Linear):
+                model.actor.log_std.weight.zero_()
+                model.actor.log_std.bias.fill_(float(init_log_std))
+        elif algo == "td3":
+            layers = [[m for m in model.actor.mu if isinstance(m, th.nn.Linear)][-1]]
+        elif algo == "ppo":
+            layers = [model.policy.action_net]
+        else:
+            raise ValueError(f"unsupported algorithm {algo!r}")
+        for layer in layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        if algo == "td3":
+            model.actor_target.load_state_dict(model.actor.state_dict())
+
+
+def policy_class(config: TrainConfig, kwargs: dict[str, Any]) -> Any:
+    """``MlpPolicy``, or for an actor that sees part of the observation the partial policies
+    of :mod:`agents.policies` (``actor_indices`` added to ``kwargs["policy_kwargs"]``)."""
+    indices = config.actor_indices()
+    if indices is None:
+        return "MlpPolicy"
+    from agents.policies import PartialSACPolicy, PartialTD3Policy
+
+    kwargs["policy_kwargs"]["actor_indices"] = indices
+    return {"sac": PartialSACPolicy, "td3": PartialTD3Policy}[config.algo]
+
+
+def build_model(config: TrainConfig, hyper: dict[str, Any], venv: Any, tb_dir: Path) -> Any:
+    cls = algorithm_class(config.algo)
+    kwargs = sb3_kwargs(config, hyper, venv.num_envs)
+    policy = policy_class(config, kwargs)
+    try:
+        model = cls(
+            policy,
+            venv,
+            seed=config.seed,
+            device="cpu",
+            tensorboard_log=str(tb_dir),
+            verbose=0,
+            **kwargs,
+        )
+    except TypeError as exc:
+        raise ConfigError(f"bad {config.algo}.yaml hyperparameter: {exc}") from None
+    zero_output_layer(model, hyper.get("init_log_std"))
+    return model
