@@ -252,14 +252,34 @@ def test_e_moving_start_state_stays_closed(backend):
 # ---- (f) constraint maxForce -------------------------------------------------------------------
 
 
-def test_f_constraint_max_force_is_1e5(backend):
-    assert CONSTRAINT_MAX_FORCE == 1e5
+def _hard_shake(backend, steps: int = 150) -> float:
+    """Largest loop gap (m) under the peak torque (+-3.8 N*m) alternating at 20 Hz from home."""
+    backend.reset(Q_HOME, np.zeros(4), HOME)
+    worst = 0.0
+    for k in range(steps):
+        sign = 1.0 if (k // 25) % 2 == 0 else -1.0
+        swing = sign * DESC.peak_torque * np.array([1, -1, 1, -1])
+        backend.step(analytic.gravity_torque(DESC, Q_HOME) + swing)
+        worst = max(worst, backend.closure_error_from_links())
+    return worst
+
+
+def test_f_constraint_max_force_keeps_the_loops_closed(backend):
+    """The pitfall: a low constraint maxForce lets the loops open silently under load. Measured:
+    under the peak-torque shake the shipped cap keeps the gap at 0.034 mm; a 5 N cap lets it
+    open to 0.93 mm (2 N: 23 mm)."""
     bc = backend._client
     assert len(backend.constraint_ids) == 8
     for cid in backend.constraint_ids:
         info = bc.getConstraintInfo(cid)
         assert info[4] == pybullet.JOINT_POINT2POINT
-        assert info[10] == 1e5
+        assert info[10] == CONSTRAINT_MAX_FORCE
+    shipped = _hard_shake(backend)
+    for cid in backend.constraint_ids:
+        bc.changeConstraint(cid, maxForce=5.0)
+    capped = _hard_shake(backend)
+    assert shipped < 5e-5, f"shipped cap: gap {shipped * 1e3:.4f} mm"
+    assert capped > 5e-4, f"5 N cap: gap {capped * 1e3:.4f} mm"
 
 
 # ---- (g) the URDF cache --------------------------------------------------------------------------
