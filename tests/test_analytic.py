@@ -97,37 +97,42 @@ def test_mass_matrix_symmetric_positive_definite():
 
 
 def test_mass_matrix_is_the_kinetic_energy():
-    """1/2 dq^T M dq = arms + the two translating platform halves (velocities from kinematics)."""
-    lm = an.lumped_model(DESC)
+    """1/2 dq^T M dq = arms + uniform rods + the two translating platform halves, each body's
+    kinetic energy written from its own velocities (the kinematics), not from the lumped model:
+    a uniform rod (mass m, radius r) with end velocities v_A, v_B has T = (m/6)(|v_A|^2 +
+    v_A.v_B + |v_B|^2) + (m r^2 / 8) |v_B - v_A|^2 / L2^2 (its transverse spin)."""
     rng = np.random.default_rng(2)
     dq = rng.normal(0.0, 1.0, (50, 4))
     x_dot = np.einsum("nij,nj->ni", an.task_jacobian(DESC, Q_POSES, POSES), dq)
     np.testing.assert_allclose(
         kinematics.joint_velocities(DESC, POSES, x_dot, Q_POSES), dq, rtol=0, atol=1e-12
     )
-    lev = 0.5 * DESC.theta_lever
-    v_a = x_dot[:, :3] + lev * x_dot[:, 3:4] * np.array([0.0, 1.0, 0.0])
-    v_b = x_dot[:, :3] - lev * x_dot[:, 3:4] * np.array([0.0, 1.0, 0.0])
-    m_a, m_b = lm.half_masses
-    kinetic = 0.5 * (
-        lm.arm_inertia * np.sum(dq**2, axis=1)
-        + m_a * np.sum(v_a**2, axis=1)
-        + m_b * np.sum(v_b**2, axis=1)
+    lev = 0.5 * DESC.theta_lever * np.asarray(DESC.half_sign)
+    v_b = x_dot[:, None, :3] + (lev * x_dot[:, 3:4])[:, :, None] * np.array([0.0, 1.0, 0.0])
+    L1, L2, m1, r1 = (
+        DESC.upper_arm_length,
+        DESC.lower_arm_length,
+        DESC.upper_arm_mass,
+        DESC.upper_arm_radius,
     )
-    m = an.mass_matrix(DESC, Q_POSES, POSES)
-    np.testing.assert_allclose(0.5 * np.einsum("ni,nij,nj->n", dq, m, dq), kinetic, rtol=1e-12)
-
-
-def test_lumped_masses():
-    lm = an.lumped_model(DESC)
-    L1 = DESC.upper_arm_length
-    assert lm.arm_inertia == pytest.approx(
-        DESC.upper_arm_mass * L1**2 / 3 + DESC.rotor_inertia + DESC.rod_mass * L1**2
+    elbow_dir = -np.sin(Q_POSES)[..., None] * DESC.radial - np.cos(Q_POSES)[..., None] * [0, 0, 1]
+    v_a = L1 * elbow_dir * dq[..., None]
+    arm = 0.5 * (m1 * (L1**2 / 3 + r1**2 / 4) + DESC.rotor_inertia) * np.sum(dq**2, axis=1)
+    m, r = DESC.rod_mass, DESC.rod_radius
+    rod = (
+        m / 6 * (np.sum(v_a**2, axis=2) + np.sum(v_a * v_b, axis=2) + np.sum(v_b**2, axis=2))
+        + m * r**2 / 8 * np.sum((v_b - v_a) ** 2, axis=2) / L2**2
     )
-    half = DESC.platform_half_mass + DESC.payload_mass / 2 + 2 * DESC.rod_mass
-    assert lm.half_masses == pytest.approx((half, half))
-    heavy = an.lumped_model(DESC.with_changes(payload_mass=0.5))
-    assert heavy.platform_mass == pytest.approx(2 * half + 0.5)
+    y = np.array([0.0, 1.0, 0.0])
+    v_half = [x_dot[:, :3] + s * 0.5 * DESC.theta_lever * x_dot[:, 3:4] * y for s in (1, -1)]
+    m_half = DESC.platform_half_mass + DESC.payload_mass / 2
+    platform = 0.5 * m_half * sum(np.sum(v**2, axis=1) for v in v_half)
+    kinetic = arm + 2 * np.sum(rod, axis=1) + platform
+    m_q = an.mass_matrix(DESC, Q_POSES, POSES)
+    np.testing.assert_allclose(0.5 * np.einsum("ni,nij,nj->n", dq, m_q, dq), kinetic, rtol=1e-12)
+    # half of each rod's mass at each end (the old lumping) is measurably off: the rods matter
+    lumped = arm + np.sum(m * (np.sum(v_a**2, axis=2) + np.sum(v_b**2, axis=2)), 1) + platform
+    assert np.min(np.abs(lumped / kinetic - 1.0)) > 0.002
 
 
 # ---- (c) C q_dot and G -----------------------------------------------------------------------
@@ -418,8 +423,10 @@ def test_strict_backend_raises_physics_error():
     be.step(an.gravity_torque(DESC, Q_HOME, HOME))
     with pytest.raises(ValueError, match="torque command must be finite"):
         be.step(np.array([0.0, np.inf, 0.0, 0.0]))  # refused before stepping (the contract)
+    with pytest.raises(ValueError, match="out of any physical range"):
+        be.step(np.array([0.0, 1e150, 0.0, 0.0]))  # refused before stepping (the contract)
     with pytest.raises(PhysicsError, match="robot 0 of 1: forward kinematics"):
-        be.step(np.array([0.0, 1e150, 0.0, 0.0]))  # finite, but the loops cannot follow
+        be.step(np.array([0.0, 5e5, 0.0, 0.0]))  # accepted, but the loops cannot follow
 
 
 # ---- the Backend slot ------------------------------------------------------------------------

@@ -4,7 +4,8 @@ return ("Closed chains in PyBullet: pitfalls"), and the loop-closure error on th
 (a) default joint motors disabled, (b) no contacts, (c) inertia from the URDF, (d) constraint
 pivots relative to the centre of mass, (e) a start state satisfying the IK, (f) constraint
 maxForce, (g) the URDF-by-path cache, (h) the closure measurement, (i) many models in one
-process, (j) closure error over the paper circle at 1x and 5x speed.
+process, (j) closure error over the paper circle at 1x and 5x speed, (k) no hidden losses
+(Bullet's default link damping), (l) no joint stops (the same as every backend: none).
 """
 
 from __future__ import annotations
@@ -78,7 +79,11 @@ def test_a_robot_held_under_gravity_stays_put_for_2000_steps(backend):
     assert np.abs(q - Q_HOME).max() < 1e-4, f"drift {np.abs(q - Q_HOME).max():.3g} rad"
     assert np.abs(dq).max() < 1e-3
     assert worst < 1e-5, f"closure error {worst * 1e3:.4f} mm"
-    np.testing.assert_allclose(backend.platform_pose(), HOME, atol=1e-5)
+    pose = backend.platform_pose()
+    np.testing.assert_allclose(pose[:3], HOME[:3], atol=1e-5)
+    # theta = s / 0.02 m from the bodies' slide: a 1 um residual there is 5e-5 rad (measured
+    # 2.1e-5 rad, the loops' static residual; the arms hold to 5e-8 rad)
+    assert abs(pose[3] - HOME[3]) < 1e-4
 
 
 def test_a_spherical_joint_motors_apply_no_torque(backend):
@@ -481,3 +486,56 @@ def test_j_closure_error_over_the_circle_5x_faster():
     assert steps == 2000
     assert worst < 0.5e-3
     assert math.degrees(worst_e) < 2.0
+
+
+# ---- (k) no hidden losses: Bullet's default link damping (0.04) is off -------------------------
+
+
+def test_k_energy_reads_the_analytic_kinetic_energy(backend):
+    """energy() (from PyBullet's own link states) of a moving start, less that of the same pose
+    at rest, is the exact-rod model's 1/2 dq^T M dq: the measurement the next test relies on."""
+    pose = POSES[2]
+    q = kinematics.inverse(DESC, pose)
+    dq = kinematics.joint_velocities(DESC, pose, np.array([0.3, -0.2, 0.4, 1.5]), q)
+    backend.reset(q, np.zeros(4), pose)
+    rest = backend.energy()
+    backend.reset(q, dq, pose)
+    kinetic = 0.5 * dq @ analytic.mass_matrix(DESC, q, pose) @ dq
+    assert kinetic > 0.01  # J: a real motion
+    assert backend.energy() - rest == pytest.approx(kinetic, rel=1e-6)
+
+
+def test_k_passive_fall_loses_only_the_integrators_energy(backend):
+    """0.2 s of free fall from home at zero torque: semi-implicit Euler at 1 ms loses ~10 mJ of
+    ~1.1 J (measured 10.4 mJ, MuJoCo's Euler 10.4 mJ); Bullet's default damping 0.04 lost 34 mJ."""
+    backend.reset(Q_HOME, np.zeros(4), HOME)
+    e0 = backend.energy()
+    for _ in range(200):
+        backend.step(np.zeros(4))
+    _, dq = backend.joint_state()
+    kinetic = 0.5 * dq @ analytic.mass_matrix(DESC, backend.joint_state()[0]) @ dq
+    loss = e0 - backend.energy()
+    print(f"\npassive fall 0.2 s: kinetic {kinetic:.3f} J, energy lost {loss * 1e3:.2f} mJ")
+    assert kinetic > 0.5
+    assert 0.0 < loss < 0.015
+
+
+# ---- (l) no joint stops ------------------------------------------------------------------------
+
+
+def test_l_no_joint_or_slide_stops(backend):
+    """The arms are continuous joints and the slide has no limit (Bullet: lower > upper), so a
+    free fall goes past the old 85 deg stop exactly as the analytic model (which has none)."""
+    bc = backend._client
+    for body, joints in ((backend.robot, backend.motor_ids), (backend.platform, [0])):
+        for j in joints:
+            lower, upper = bc.getJointInfo(body, j)[8:10]
+            assert lower > upper, f"joint {j} of body {body} has a stop at {lower}..{upper}"
+    model = make_backend("analytic", PLANT)
+    for be in (backend, model):
+        be.reset(Q_HOME, np.zeros(4), HOME)
+        for _ in range(300):
+            be.step(np.zeros(4))
+    q_pb, q_an = backend.joint_state()[0], model.joint_state()[0]
+    assert np.all(np.degrees(q_pb) > 100.0)  # measured 115.2 deg at 0.3 s
+    np.testing.assert_allclose(np.degrees(q_pb), np.degrees(q_an), atol=0.2)  # measured 0.05

@@ -11,7 +11,12 @@ on the prototype (see the README, "PyBullet pitfalls") is handled here:
 - the start state satisfies the IK, rod quaternions and platform slide included;
 - constraint ``maxForce`` is raised to 1e5 N and the global ERP is set explicitly;
 - every instance loads its URDF from a fresh unique path (PyBullet caches by path);
-- constraint forces are never observed (the parallelograms over-constrain the platform by one).
+- constraint forces are never observed (the parallelograms over-constrain the platform by one);
+- Bullet's default link damping (linear and angular 0.04 on every link, a loss no description
+  contains: 1 % of the excursion in open loop, 3x the integrator's own loss in a passive fall)
+  is set to 0 on every link of both bodies;
+- no joint stops (arms ``continuous``, the slide's limit disabled), as on every backend: the
+  env ends an episode at the description's joint limits.
 """
 
 from __future__ import annotations
@@ -115,6 +120,7 @@ class PyBulletBackend(Backend):
         self._index_joints()
         self._disable_default_motors()
         self._disable_collisions()
+        self._disable_damping()
         self._tie_loops()
         self._time = 0.0
         self._q = np.zeros(4)
@@ -139,7 +145,8 @@ class PyBulletBackend(Backend):
         cid = self._cid
         d = self.description
         self._state_ids = self.motor_ids + self.rod_ids
-        self._c_step = functools.partial(pybullet.stepSimulation, physicsClientId=cid)
+        #: The engine's own step (one physics step); ``delta4 perf`` times it inside the loop.
+        self.engine_step = functools.partial(pybullet.stepSimulation, physicsClientId=cid)
         self._c_states = functools.partial(
             pybullet.getJointStatesMultiDof, self.robot, self._state_ids, physicsClientId=cid
         )
@@ -220,6 +227,13 @@ class PyBulletBackend(Backend):
         for body in (self.robot, self.platform):
             for link in range(-1, bc.getNumJoints(body)):
                 bc.setCollisionFilterGroupMask(body, link, 0, 0)
+
+    def _disable_damping(self) -> None:
+        """No hidden losses: Bullet damps every link (0.04 linear and angular) by default."""
+        bc = self._client
+        for body in (self.robot, self.platform):
+            for link in range(-1, bc.getNumJoints(body)):
+                bc.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0)
 
     def _platform_local_points(self) -> np.ndarray:
         """Rod-end attachment points on their platform half, in that half's COM frame (8, 3)."""
@@ -334,7 +348,7 @@ class PyBulletBackend(Backend):
             if friction:
                 tau = tau - joint_loss_torque(self._q, self._dq, self._loss)
             self._c_torque(forces=tau.tolist())
-            self._c_step()
+            self.engine_step()
             self._time += self.physics_dt
             self._read_state()
             return
@@ -351,14 +365,9 @@ class PyBulletBackend(Backend):
                     self._client.applyExternalForce(
                         self.platform, -1, force, centre.tolist(), pybullet.WORLD_FRAME
                     )
-            self._c_step()
+            self.engine_step()
             self._time += self.physics_dt
         self._read_state()
-
-    def physics_step(self, tau: np.ndarray) -> None:
-        """The model alone: set torques and step the physics once (``delta4 perf``'s raw rate)."""
-        self._c_torque(forces=tau)
-        self._c_step()
 
     def _read_state(self) -> None:
         """Arm angles/velocities and rod quaternions, all current, in one PyBullet call."""
@@ -445,6 +454,31 @@ class PyBulletBackend(Backend):
         slide = bc.getJointState(self.platform, self.slide_id)[0]
         d = self.description
         return np.array([pos_a[0], pos_a[1] - slide / 2, pos_a[2], slide / d.theta_lever])
+
+    def energy(self) -> float:
+        """Kinetic plus gravitational potential energy (J) of every link of both bodies, from
+        recomputed link frames and velocities (slow; for the energy tests)."""
+        bc = self._require()
+        total = 0.0
+        for body in (self.robot, self.platform):
+            links = range(-1, bc.getNumJoints(body))
+            for link in links:
+                mass, _, inertia = bc.getDynamicsInfo(body, link)[:3]
+                if link == -1:
+                    if body == self.robot:
+                        continue  # the fixed frame
+                    pos, orn = bc.getBasePositionAndOrientation(body)
+                    vel, omega = bc.getBaseVelocity(body)
+                else:
+                    s = bc.getLinkState(
+                        body, link, computeLinkVelocity=1, computeForwardKinematics=1
+                    )
+                    pos, orn, vel, omega = s[0], s[1], s[6], s[7]
+                rot = np.asarray(bc.getMatrixFromQuaternion(orn)).reshape(3, 3)
+                w = rot.T @ np.asarray(omega)  # body frame, where the tensor is diagonal
+                total += 0.5 * mass * float(np.dot(vel, vel))
+                total += 0.5 * float(w @ (np.asarray(inertia) * w)) - mass * GRAVITY * pos[2]
+        return total
 
     def contact_count(self) -> int:
         """Number of contact points in the world (the model is built to have none)."""

@@ -59,8 +59,6 @@ def robot_urdf(desc: RobotDescription) -> str:
     L1, L2 = desc.upper_arm_length, desc.lower_arm_length
     m1, r1 = desc.upper_arm_mass, desc.upper_arm_radius
     mr, rr = desc.rod_mass, desc.rod_radius
-    lower = desc.joint_lower - math.radians(5.0)
-    upper = desc.joint_upper + math.radians(5.0)
     parts = ['<?xml version="1.0"?>', f'<robot name="{desc.name}-arms">']
     parts.append(
         f'<link name="frame">{_inertial(1.0, 1e-3, 1e-3, 1e-3)}{_base_visual(desc)}</link>'
@@ -79,9 +77,10 @@ def robot_urdf(desc: RobotDescription) -> str:
             f"{_bar_visual(L1, r1, '0.75 0.75 0.8 1')}</link>"
         )
         parts.append(
-            f'<joint name="q{i + 1}" type="revolute"><parent link="frame"/><child link="{arm}"/>'
+            f'<joint name="q{i + 1}" type="continuous"><parent link="frame"/>'
+            f'<child link="{arm}"/>'
             f'<origin xyz="{bx:.9g} {by:.9g} 0" rpy="0 0 {alpha:.9g}"/><axis xyz="0 1 0"/>'
-            f'<limit lower="{lower:.9g}" upper="{upper:.9g}" effort="1000" velocity="1000"/>'
+            '<limit effort="1000" velocity="1000"/>'
             '<dynamics damping="0" friction="0"/></joint>'
         )
         for j, side in enumerate(ROD_SIDES):
@@ -123,8 +122,8 @@ def platform_urdf(desc: RobotDescription, payload_mass: float | None = None) -> 
             f'<link name="half_b">{_inertial(m, inertia, inertia, inertia)}{visual(-1.0)}</link>',
             '<joint name="slide" type="prismatic"><parent link="half_a"/><child link="half_b"/>'
             '<origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 -1 0"/>'
-            f'<limit lower="{-2 * desc.slide_limit:.9g}" upper="{2 * desc.slide_limit:.9g}" '
-            'effort="1000" velocity="1000"/></joint>',
+            # lower > upper: Bullet creates no limit constraint (no stops, see the docstring)
+            '<limit lower="1" upper="-1" effort="1000" velocity="1000"/></joint>',
             "</robot>",
         ]
     )

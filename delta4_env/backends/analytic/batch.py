@@ -22,8 +22,9 @@ from delta4_env.backends.analytic.kernel import (
 from delta4_env.backends.analytic.model import (
     FK_MAX_ITER,
     FK_TOL,
-    GRAVITY,
     _diag,
+    _joint_forces,
+    _mass_from_jacobian,
     _pose_bias,
     _readonly,
     _solve,
@@ -277,14 +278,11 @@ class AnalyticBatch:
     # -- the pure-numpy path (the same integrators, built on delta4_env.kinematics) ----------
     def _np_dynamics(self, q, dq, x, tau, fext):
         """J_x, rhs = tau - tau_f - bias + J_x^T (F, 0), M and the friction slope D."""
-        desc, lm, plant = self._desc, self._lm, self.plant
+        desc, plant = self._desc, self.plant
         jx = _task_jacobian(desc, q, x)
-        w = _pose_bias(desc, x, q, dq, jx) @ lm.platform_mass_matrix.T
-        w[:, 2] += lm.platform_mass * GRAVITY
-        w[:, :3] -= fext
-        bias = -lm.arm_gravity * np.cos(q) + np.einsum("nki,nk->ni", jx, w)
-        m = np.einsum("nki,kl,nlj->nij", jx, lm.platform_mass_matrix, jx)
-        m += lm.arm_inertia * np.eye(4)
+        bias = _joint_forces(desc, q, dq, np.zeros_like(dq), jx, _pose_bias(desc, x, q, dq, jx))
+        bias -= np.einsum("nki,nk->ni", jx[:, :3, :], fext)
+        m = _mass_from_jacobian(desc, q, jx)
         tau_f, slope = plant_friction(plant, q, dq)
         return jx, tau - bias - tau_f, m, slope
 

@@ -25,9 +25,9 @@ _P_COS = friction.SIZE  # 18
 _P_SIN, _P_LEV = _P_COS + 4, _P_COS + 8
 _P_R, _P_RP, _P_L1, _P_L2 = _P_COS + 12, _P_COS + 13, _P_COS + 14, _P_COS + 15
 _P_IARM, _P_GARM, _P_MT, _P_C = _P_COS + 16, _P_COS + 17, _P_COS + 18, _P_COS + 19
-_P_ITH, _P_MTG, _P_TOL = _P_COS + 20, _P_COS + 21, _P_COS + 22
-_P_SIZE = _P_COS + 23
-_WS_ROWS = 51  # rows of the (_WS_ROWS, 4) kernel workspace, reused for every robot
+_P_ITH, _P_MTG, _P_TOL, _P_MU = _P_COS + 20, _P_COS + 21, _P_COS + 22, _P_COS + 23
+_P_SIZE = _P_COS + 24
+_WS_ROWS = 66  # rows of the (_WS_ROWS, 4) kernel workspace, reused for every robot
 _SINGULAR = 1e-12  # |LU pivot| below this (m): the platform is at a singular pose
 #: Integrators: semi-implicit Euler, or ROS2 (2-stage, 2nd-order Rosenbrock-W, gamma 1 + 1/sqrt 2).
 EULER, ROS2 = 0, 1
@@ -64,6 +64,7 @@ def kernel_parameters(plant: PlantConfig) -> np.ndarray:
     p[_P_MT], p[_P_C], p[_P_ITH] = mx[0, 0], mx[1, 3], mx[3, 3]
     p[_P_MTG] = lm.platform_mass * GRAVITY
     p[_P_TOL] = FK_TOL
+    p[_P_MU] = lm.rod_relative_mass
     return p
 
 
@@ -166,13 +167,14 @@ def _predict(prm, dA, ad2A, jx, LU, piv, dqh, xv, xs, x):  # pragma: no cover - 
 
 @_inline
 def _dynamics(
-    prm, q, cs, dq, tau, f, adA, dA, ad2A, LU, piv, jx, m, xd, xb, w, rhs, slope
+    prm, q, cs, dq, tau, f, adA, dA, ad2A, LU, piv, jx, m, xd, xb, w, rhs, slope, g, r
 ):  # pragma: no cover - compiled
     """Eq (5) at one robot's state, from _geometry's output and the LU of K.
 
     Fills J_x, rhs = tau - tau_f - C q_dot - G + J_x^T (F, 0), the lower triangle of M and the
     friction slope D = d tau_f / d q_dot (diagonal); tau_f is
-    :func:`delta4_env.friction.joint_loss`.
+    :func:`delta4_env.friction.joint_loss`. The exact rods' term (the package docstring):
+    g[3k + c, j] = J_rel of arm k (row c, column j), r[c, k] = a_k_ddot at q_ddot = 0.
     """
     for j in range(4):  # J_x = K^-1 diag(a.A')
         for k in range(4):
@@ -182,7 +184,20 @@ def _dynamics(
         for k in range(4):
             jx[k, j] = w[k]
     _second_order(prm, dA, ad2A, jx, LU, piv, dq, xd, xb)  # xb = J_x_dot q_dot
-    mt, c, ith = prm[_P_MT], prm[_P_C], prm[_P_ITH]
+    L1 = prm[_P_L1]
+    for k in range(4):  # J_rel_k = J_D_k J_x - A_k' e_k^T; a_k_ddot(0) = J_D_k xb - A_k'' dq_k^2
+        lev = prm[_P_LEV + k]
+        for j in range(4):
+            g[3 * k, j] = jx[0, j]
+            g[3 * k + 1, j] = jx[1, j] + lev * jx[3, j]
+            g[3 * k + 2, j] = jx[2, j]
+        for c in range(3):
+            g[3 * k + c, k] -= dA[k, c]
+        cq, sq, v2 = cs[0, k], cs[1, k], dq[k] * dq[k]
+        r[0, k] = xb[0] + L1 * cq * prm[_P_COS + k] * v2
+        r[1, k] = xb[1] + lev * xb[3] + L1 * cq * prm[_P_SIN + k] * v2
+        r[2, k] = xb[2] - L1 * sq * v2
+    mt, c, ith, mu = prm[_P_MT], prm[_P_C], prm[_P_ITH], prm[_P_MU]
     # w = M_x xb + (0, 0, m g, 0) - (F, 0)
     w[0] = mt * xb[0] - f[0]
     w[1] = mt * xb[1] + c * xb[3] - f[1]
@@ -193,11 +208,15 @@ def _dynamics(
         bias = -prm[_P_GARM] * cs[0, i]
         for k in range(4):
             bias += jx[k, i] * w[k]
+            rod = g[3 * k, i] * r[0, k] + g[3 * k + 1, i] * r[1, k] + g[3 * k + 2, i] * r[2, k]
+            bias -= mu * rod
         tau_f, slope[i] = joint_loss(i, q[i], dq[i], loss)
         rhs[i] = tau[i] - bias - tau_f
-        for j in range(i + 1):  # M = I_arm 1 + J_x^T M_x J_x
+        for j in range(i + 1):  # M = I_arm 1 + J_x^T M_x J_x - mu sum_k J_rel_k^T J_rel_k
             s = mt * (jx[0, i] * jx[0, j] + jx[1, i] * jx[1, j] + jx[2, i] * jx[2, j])
             s += c * (jx[1, i] * jx[3, j] + jx[3, i] * jx[1, j]) + ith * jx[3, i] * jx[3, j]
+            for k in range(12):
+                s -= mu * g[k, i] * g[k, j]
             m[i, j] = s
         m[i, i] += prm[_P_IARM]
 
@@ -267,6 +286,7 @@ def _step_kernel(
     rhs, slope, dqh, xv, xs = ws[36], ws[37], ws[38], ws[39], ws[40]
     qn, dqn, xn, tn, fn = ws[41], ws[42], ws[43], ws[44], ws[45]
     f0, d0, k1, v0, u = ws[46], ws[47], ws[48], ws[49], ws[50]
+    g, r = ws[51:63], ws[63:66]
     gh = _ROS2_GAMMA * h
     failed = 0
     for n in range(q.shape[0]):
@@ -285,7 +305,9 @@ def _step_kernel(
             if not _lu4(K, piv):
                 st = SINGULAR
                 break
-            _dynamics(prm, qn, cs, dqn, tn, fn, adA, dA, ad2A, K, piv, jx, m, xd, xb, w, rhs, slope)
+            _dynamics(
+                prm, qn, cs, dqn, tn, fn, adA, dA, ad2A, K, piv, jx, m, xd, xb, w, rhs, slope, g, r
+            )
             if method == EULER:
                 # semi-implicit Euler, friction linearly implicit: (M + h D) ddq = rhs
                 if not _cholesky(m, h, slope, m):
@@ -318,7 +340,26 @@ def _step_kernel(
                     st = SINGULAR
                     break
                 _dynamics(
-                    prm, qn, cs, dqn, tn, fn, adA, dA, ad2A, K, piv, jx, m2, xd, xb, w, rhs, slope
+                    prm,
+                    qn,
+                    cs,
+                    dqn,
+                    tn,
+                    fn,
+                    adA,
+                    dA,
+                    ad2A,
+                    K,
+                    piv,
+                    jx,
+                    m2,
+                    xd,
+                    xb,
+                    w,
+                    rhs,
+                    slope,
+                    g,
+                    r,
                 )
                 if not _cholesky(m2, 0.0, slope, m2):
                     st = SINGULAR

@@ -29,12 +29,16 @@ FK_MAX_ITER = 8
 
 @dataclasses.dataclass(frozen=True)
 class LumpedModel:
-    """The lumped-mass parameters of eq (5) derived from a description."""
+    """The parameters of eq (5) derived from a description: the lumped masses, and the exact
+    rods' correction ``rod_relative_mass`` (see :mod:`delta4_env.backends.analytic`)."""
 
     arm_inertia: float  # kg m^2 about each joint axis (bar + rotor + elbow point mass)
     arm_gravity: float  # N m: G_arm_i = -arm_gravity * cos(q_i)
     half_masses: tuple[float, float]  # kg: half A (sign +1), half B (sign -1), rods included
     platform_mass_matrix: np.ndarray  # M_x (4, 4) in x = (X, Y, Z, theta)
+    #: mu (kg) of T_rods = lumped - 1/2 mu sum_i |a_i_dot|^2, a_i = D_i - A_i: per arm
+    #: 2 m_rod / 6 (slender rods) less the rods' own transverse inertia m r^2 / 4.
+    rod_relative_mass: float = 0.0
 
     @property
     def platform_mass(self) -> float:
@@ -43,8 +47,9 @@ class LumpedModel:
 
 @functools.lru_cache(maxsize=64)
 def lumped_model(desc: RobotDescription) -> LumpedModel:
-    """Arm inertia, arm gravity coefficient and platform mass matrix M_x of eq (5)."""
-    L1 = desc.upper_arm_length
+    """Arm inertia, arm gravity coefficient, platform mass matrix M_x and the rod term of
+    eq (5)."""
+    L1, L2 = desc.upper_arm_length, desc.lower_arm_length
     m_u, m_rod = desc.upper_arm_mass, desc.rod_mass
     signs = np.asarray(desc.half_sign)
     n_a, n_b = int(np.sum(signs > 0)), int(np.sum(signs < 0))
@@ -54,11 +59,16 @@ def lumped_model(desc: RobotDescription) -> LumpedModel:
     m = m_a + m_b
     mx = np.diag([m, m, m, m * lev**2])
     mx[1, 3] = mx[3, 1] = (m_a - m_b) * lev
+    # a uniform bar of radius r about an axis through its end: m (L^2 / 3 + r^2 / 4)
+    bar = m_u * (L1**2 / 3.0 + desc.upper_arm_radius**2 / 4.0)
+    # two uniform rods (radius r_rod) per arm: (m / 3) (1 - 3 r^2 / (2 L2^2)) (see the package)
+    mu = 2.0 * m_rod * (1.0 / 6.0 - desc.rod_radius**2 / (4.0 * L2**2))
     return LumpedModel(
-        arm_inertia=m_u * L1**2 / 3.0 + desc.rotor_inertia + m_rod * L1**2,
+        arm_inertia=bar + desc.rotor_inertia + m_rod * L1**2,
         arm_gravity=(0.5 * m_u + m_rod) * GRAVITY * L1,
         half_masses=(m_a, m_b),
         platform_mass_matrix=mx,
+        rod_relative_mass=mu,
     )
 
 
@@ -95,11 +105,58 @@ def _pose_bias(
     return -np.einsum("...ij,...j->...i", jx, ddq0)
 
 
+def _point_velocity(desc: RobotDescription, x_dot: np.ndarray) -> np.ndarray:
+    """D_i_dot (..., 4, 3) of the platform points for a pose rate x_dot (..., 4) (D is affine
+    in x); also D_i_ddot for x_ddot."""
+    lev = 0.5 * desc.theta_lever * np.asarray(desc.half_sign)
+    out = np.repeat(np.asarray(x_dot, dtype=float)[..., None, :3], 4, axis=-2)
+    out[..., 1] += lev * x_dot[..., 3:4]
+    return out
+
+
+def _elbow(desc: RobotDescription, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dA_i/dq_i and d2A_i/dq_i^2, each (..., 4, 3)."""
+    c, s = np.cos(q)[..., None], np.sin(q)[..., None]
+    z = np.array([0.0, 0.0, 1.0])
+    L1 = desc.upper_arm_length
+    return L1 * (-s * desc.radial - c * z), L1 * (-c * desc.radial + s * z)
+
+
+def rod_jacobian(desc: RobotDescription, q: np.ndarray, jx: np.ndarray) -> np.ndarray:
+    """J_rel (..., 4, 3, 4): a_i_dot = J_rel_i q_dot, a_i = D_i - A_i the rods' direction."""
+    q = np.asarray(q, dtype=float)
+    dA, _ = _elbow(desc, q)
+    j = np.stack([_point_velocity(desc, jx[..., :, k]) for k in range(4)], axis=-1)
+    for i in range(4):
+        j[..., i, :, i] -= dA[..., i, :]
+    return j
+
+
+def _rod_acceleration(
+    desc: RobotDescription, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, x_ddot: np.ndarray
+) -> np.ndarray:
+    """a_i_ddot (..., 4, 3) = D_i_ddot - A_i' q_i_ddot - A_i'' q_i_dot^2."""
+    dA, d2A = _elbow(desc, q)
+    return _point_velocity(desc, x_ddot) - dA * ddq[..., None] - d2A * dq[..., None] ** 2
+
+
+def _rod_force(jrel: np.ndarray, a_ddot: np.ndarray, mu: float) -> np.ndarray:
+    """The rods' correction to eq (5)'s joint torques, -mu sum_i J_rel_i^T a_i_ddot (..., 4)."""
+    return -mu * np.einsum("...iaj,...ia->...j", jrel, a_ddot)
+
+
 def mass_matrix(desc: RobotDescription, q: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
-    """M(q) of eq (5), (..., 4, 4): I_arm * 1 + J_x^T M_x J_x."""
+    """M(q) of eq (5), (..., 4, 4): I_arm * 1 + J_x^T M_x J_x - mu sum_i J_rel_i^T J_rel_i."""
+    q = np.asarray(q, dtype=float)
+    return _mass_from_jacobian(desc, q, task_jacobian(desc, q, x))
+
+
+def _mass_from_jacobian(desc: RobotDescription, q: np.ndarray, jx: np.ndarray) -> np.ndarray:
+    """M(q) (..., 4, 4) from the task Jacobian J_x at q."""
     lm = lumped_model(desc)
-    jx = task_jacobian(desc, q, x)
     m = np.einsum("...ki,kl,...lj->...ij", jx, lm.platform_mass_matrix, jx)
+    jrel = rod_jacobian(desc, q, jx)
+    m -= lm.rod_relative_mass * np.einsum("...kai,...kaj->...ij", jrel, jrel)
     return m + lm.arm_inertia * np.eye(4)
 
 
@@ -116,14 +173,30 @@ def gravity_torque(
 def bias_forces(
     desc: RobotDescription, q: np.ndarray, dq: np.ndarray, x: np.ndarray | None = None
 ) -> np.ndarray:
-    """C(q, q_dot) q_dot + G(q) of eq (5), (..., 4)."""
+    """C(q, q_dot) q_dot + G(q) of eq (5), (..., 4): eq (5) at q_ddot = 0."""
     q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
     x = _pose(desc, q, x)
-    lm = lumped_model(desc)
     jx = _task_jacobian(desc, q, x)
-    w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, _pose_bias(desc, x, q, dq, jx))
+    return _joint_forces(desc, q, dq, np.zeros_like(dq), jx, _pose_bias(desc, x, q, dq, jx))
+
+
+def _joint_forces(
+    desc: RobotDescription,
+    q: np.ndarray,
+    dq: np.ndarray,
+    ddq: np.ndarray,
+    jx: np.ndarray,
+    x_ddot: np.ndarray,
+) -> np.ndarray:
+    """Eq (5)'s left side without friction: I_arm q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot
+    + m g z) - mu sum_i J_rel_i^T a_i_ddot, with the platform acceleration x_ddot."""
+    lm = lumped_model(desc)
+    w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, x_ddot)
     w[..., 2] += lm.platform_mass * GRAVITY
-    return -lm.arm_gravity * np.cos(q) + np.einsum("...ki,...k->...i", jx, w)
+    out = lm.arm_inertia * ddq - lm.arm_gravity * np.cos(q)
+    out = out + np.einsum("...ki,...k->...i", jx, w)
+    a_ddot = _rod_acceleration(desc, q, dq, ddq, x_ddot)
+    return out + _rod_force(rod_jacobian(desc, q, jx), a_ddot, lm.rod_relative_mass)
 
 
 def _external_torque(jx: np.ndarray, f_ext: np.ndarray | None) -> np.ndarray | float:
@@ -162,20 +235,17 @@ def inverse_dynamics(
 ) -> np.ndarray:
     """tau = M(q) q_ddot + C(q, q_dot) q_dot + G(q), eq (5) without friction, (..., 4).
 
-    Evaluated as I_arm q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot + m g z) with the platform
-    acceleration x_ddot = J_x q_ddot + J_x_dot q_dot: one Jacobian for all three terms (this is
-    the per-step cost of the computed-torque controller).
+    Evaluated as I_arm q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot + m g z) - mu sum_i
+    J_rel_i^T a_i_ddot with the platform acceleration x_ddot = J_x q_ddot + J_x_dot q_dot: one
+    Jacobian for all terms (this is the per-step cost of the computed-torque controller).
     """
     q = np.asarray(q, dtype=float)
     dq = np.asarray(dq, dtype=float)
     ddq = np.asarray(ddq, dtype=float)
     x = _pose(desc, q, x)
-    lm = lumped_model(desc)
     jx = _task_jacobian(desc, q, x)
     x_ddot = np.einsum("...ij,...j->...i", jx, ddq) + _pose_bias(desc, x, q, dq, jx)
-    w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, x_ddot)
-    w[..., 2] += lm.platform_mass * GRAVITY
-    return lm.arm_inertia * ddq - lm.arm_gravity * np.cos(q) + np.einsum("...ki,...k->...i", jx, w)
+    return _joint_forces(desc, q, dq, ddq, jx, x_ddot)
 
 
 def energy(

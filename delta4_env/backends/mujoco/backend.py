@@ -1,0 +1,333 @@
+"""The MuJoCo backend: the closed-chain model of :mod:`.mjcf` behind the Backend contract."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+
+import numpy as np
+from numba import njit
+
+from delta4_env import kinematics
+from delta4_env.backends.base import Backend, Episode, PlantConfig
+from delta4_env.backends.mujoco import _gl  # noqa: F401  (picks a headless GL before mujoco)
+from delta4_env.backends.mujoco._gap import closure_gap_qpos
+from delta4_env.backends.mujoco.mjcf import model_xml
+from delta4_env.backends.urdf import ROD_SIDES
+from delta4_env.errors import BackendError, PhysicsError
+from delta4_env.friction import joint_loss
+
+import mujoco  # isort: skip  (after _gl: MUJOCO_GL is read at import)
+
+log = logging.getLogger(__name__)
+
+
+def _warning(message: str) -> None:
+    log.warning("MuJoCo: %s", message.strip())
+
+
+# MuJoCo prints its warnings on stdout (which would corrupt ``--json`` output): log them instead,
+# unless the process installed a handler of its own.
+if mujoco.get_mju_user_warning() is None:
+    mujoco.set_mju_user_warning(_warning)
+
+INTEGRATORS = ("Euler", "RK4", "implicitfast", "discrete")
+#: qpos / qvel layout of the generated tree: per arm a hinge then two balls (9 / 7 entries),
+#: then the platform's free joint (7 / 6) and its slide (1 / 1).
+_ARM_QPOS, _ARM_DOF = 9, 7
+_PLATFORM_QPOS, _PLATFORM_DOF = 36, 28
+_SLIDE_QPOS, _SLIDE_DOF = 43, 34
+
+
+@njit(cache=True, nogil=True)
+def _apply_loss(
+    applied: np.ndarray,
+    damping: np.ndarray,
+    tau: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+    loss: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """The plant's joint losses, linearly implicit: MuJoCo's Euler integrates joint damping D
+    implicitly, (M + h D) dv = h f, so D is set to the loss slope d tau_f / d dq and the applied
+    force to tau - tau_f + D dq (MuJoCo subtracts D dq itself): net force tau - tau_f, the
+    friction slope implicit, as in the analytic kernel (delta4_env.friction.joint_loss)."""
+    for j in range(4):
+        tau_f, slope = joint_loss(j, q[j], dq[j], loss)
+        damping[j] = slope
+        applied[j] = tau[j] - tau_f + slope * dq[j]
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _quat_wxyz_from_x(direction: np.ndarray) -> np.ndarray:
+    """Shortest-arc quaternion (w, x, y, z) turning the x axis onto unit ``direction``."""
+    axis = np.cross([1.0, 0.0, 0.0], direction)
+    quat = np.array([1.0 + float(direction[0]), *axis])
+    return quat / np.linalg.norm(quat)
+
+
+def _quat_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class MuJoCoBackend(Backend):
+    """The closed-chain MuJoCo model, stepped at ``control_dt / substeps``.
+
+    Options: ``integrator`` (``"Euler"``, the default, ``"RK4"``, ``"implicitfast"`` or
+    ``"discrete"``; RK4 at small steps is the converged reference of the cross-validation).
+    """
+
+    name = "mujoco"
+
+    def __init__(
+        self,
+        plant: PlantConfig,
+        control_dt: float = 1e-3,
+        substeps: int = 1,
+        *,
+        render_mode: str | None = None,
+        integrator: str = "Euler",
+    ) -> None:
+        super().__init__(plant, control_dt, substeps, render_mode=render_mode)
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+        self.integrator = integrator
+        self.physics_dt = self.control_dt / substeps
+        self._renderer = None
+        self._closed = False
+        self._built_for = None
+        self._build()
+
+    # ---- construction ------------------------------------------------------------------
+    def _build(self) -> None:
+        """Compile the model of the current description (a fresh mjModel and mjData)."""
+        desc = self.description
+        try:
+            self.model = mujoco.MjModel.from_xml_string(
+                model_xml(desc, self.physics_dt, integrator=self.integrator)
+            )
+        except ValueError as exc:
+            raise BackendError(f"MuJoCo refused the generated model: {exc}") from None
+        self.data = mujoco.MjData(self.model)
+        self._built_for = desc
+        self._close_renderer()
+        m, d = self.model, self.data
+        assert m.nq == _SLIDE_QPOS + 1 and m.nv == _SLIDE_DOF + 1, (m.nq, m.nv)
+        self._half_a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "half_a")
+        self._unstable = d.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
+        # views into mjData: strided slices, no copy, no per-step index arrays
+        self._q_view = d.qpos[0 : 4 * _ARM_QPOS : _ARM_QPOS]
+        self._dq_view = d.qvel[0 : 4 * _ARM_DOF : _ARM_DOF]
+        self._tau_view = d.qfrc_applied[0 : 4 * _ARM_DOF : _ARM_DOF]
+        self._damping_view = m.dof_damping[0 : 4 * _ARM_DOF : _ARM_DOF]
+        #: The engine's own step (one physics step); ``delta4 perf`` times it inside the loop.
+        self.engine_step = functools.partial(mujoco.mj_step, m, d)
+        self._gap_args = (
+            np.ascontiguousarray(desc.base_points),
+            np.asarray(desc.arm_azimuths, dtype=float),
+            np.array([side * desc.rod_spacing / 2 for _ in range(4) for side in ROD_SIDES]),
+            np.array(
+                [
+                    desc.platform_radius * desc.radial[i]
+                    + side * desc.rod_spacing / 2 * desc.tangent[i]
+                    for i in range(4)
+                    for side in ROD_SIDES
+                ]
+            ),
+            np.repeat(np.asarray(desc.half_sign) < 0, 2).astype(float),
+            float(desc.upper_arm_length),
+            float(desc.lower_arm_length),
+        )
+        self._time = 0.0
+        self._is_reset = False
+        self._plant_changed(self.plant)
+
+    def _plant_changed(self, previous: PlantConfig) -> None:
+        """Friction, ripple and force are read from the plant each step; a new description
+        (other masses, lengths or payload) recompiles the model."""
+        plant = self.plant
+        if plant.description != self._built_for:
+            self._build()
+            return
+        self._has_friction = plant.has_friction
+        self._has_force = any(plant.external_force.force)
+        self._loss = plant.loss_parameters
+        self._damping_view[:] = 0.0  # the loss slope, set each step when there are losses
+        self.data.xfrc_applied[:] = 0.0
+
+    # ---- Backend API -------------------------------------------------------------------
+    def _require(self) -> None:
+        if self._closed:
+            raise BackendError("MuJoCo backend used after close()")
+
+    def _reset(self, episode: Episode) -> None:
+        """Place every body consistently with the IK at ``pose`` (rods, platform and slide),
+        with the matching velocities for ``dq``: the loops start closed and moving together."""
+        self._require()
+        m, d, desc = self.model, self.data, self.description
+        q, dq, pose = episode.q, episode.dq, episode.pose
+        mujoco.mj_resetData(m, d)  # zero warm start, forces and time: bit-for-bit repeatable
+        self._damping_view[:] = 0.0
+        x_dot = np.linalg.solve(kinematics.jacobian(desc, pose, q), dq) if np.any(dq) else None
+        elbows = kinematics.elbow_points(desc, q)
+        targets = kinematics.platform_points(desc, pose)
+        slide = desc.theta_lever * pose[3]
+        qpos, qvel = d.qpos, d.qvel
+        rod = targets - elbows  # (4, 3): the same direction for both rods of an arm
+        for i in range(4):
+            qpos[_ARM_QPOS * i] = q[i]
+            qvel[_ARM_DOF * i] = dq[i]
+            arm_rot = _rot_z(desc.arm_azimuths[i]) @ _rot_y(q[i])
+            direction = rod[i] / np.linalg.norm(rod[i])
+            quat = _quat_wxyz_from_x(arm_rot.T @ direction)
+            omega_rel = np.zeros(3)
+            if x_dot is not None:
+                elbow_vel = (
+                    desc.upper_arm_length
+                    * dq[i]
+                    * (
+                        -math.sin(q[i]) * desc.radial[i]
+                        - math.cos(q[i]) * np.array([0.0, 0.0, 1.0])
+                    )
+                )
+                target_vel = x_dot[:3] + np.array(
+                    [0.0, 0.5 * desc.theta_lever * desc.half_sign[i] * x_dot[3], 0.0]
+                )
+                omega_world = np.cross(rod[i], target_vel - elbow_vel) / (rod[i] @ rod[i])
+                rod_rot = arm_rot @ _quat_matrix(*quat)
+                # ball joint velocity: the rod's angular velocity relative to the arm, rod frame
+                omega_rel = rod_rot.T @ (omega_world - dq[i] * desc.tangent[i])
+            for j in range(2):
+                a = _ARM_QPOS * i + 1 + 4 * j
+                qpos[a : a + 4] = quat
+                v = _ARM_DOF * i + 1 + 3 * j
+                qvel[v : v + 3] = omega_rel
+        qpos[_PLATFORM_QPOS : _PLATFORM_QPOS + 3] = pose[:3] + np.array([0.0, slide / 2, 0.0])
+        qpos[_PLATFORM_QPOS + 3 : _PLATFORM_QPOS + 7] = (1.0, 0.0, 0.0, 0.0)
+        qpos[_SLIDE_QPOS] = slide
+        if x_dot is not None:
+            slide_vel = desc.theta_lever * x_dot[3]
+            qvel[_PLATFORM_DOF : _PLATFORM_DOF + 3] = x_dot[:3] + np.array(
+                [0.0, slide_vel / 2, 0.0]
+            )
+            qvel[_SLIDE_DOF] = slide_vel
+        mujoco.mj_forward(m, d)
+        self._time = 0.0
+        self._is_reset = True
+
+    def _step(self, tau: np.ndarray) -> None:
+        """Apply ``tau`` (N*m) for one control period (``substeps`` physics steps)."""
+        if not self._is_reset:
+            raise BackendError("MuJoCo backend stepped before reset() (or after close())")
+        friction, pushed = self._has_friction, self._has_force
+        for _ in range(self.substeps):
+            if friction:
+                _apply_loss(
+                    self._tau_view, self._damping_view, tau, self._q_view, self._dq_view, self._loss
+                )
+            else:
+                self._tau_view[:] = tau
+            if pushed:
+                self._push()
+            self.engine_step()
+            self._time += self.physics_dt
+        q, dq = self._q_view, self._dq_view
+        if not math.isfinite(q @ q + dq @ dq) or self._unstable.number:
+            raise PhysicsError(
+                f"MuJoCo backend: the simulation diverged at t = {self._time:.4g} s "
+                f"(non-finite or huge accelerations; q = {np.degrees(q).round(2).tolist()} deg)"
+            )
+
+    def _push(self) -> None:
+        """The plant's external force on the platform centre (between the halves), on half A."""
+        d = self.data
+        force = self.plant.external_force.at(self._time)
+        if force is None:
+            d.xfrc_applied[self._half_a] = 0.0
+            return
+        # half A's centre of mass sits s/2 along +y of the platform centre
+        lever = np.array([0.0, -0.5 * d.qpos[_SLIDE_QPOS], 0.0])
+        d.xfrc_applied[self._half_a, :3] = force
+        d.xfrc_applied[self._half_a, 3:] = np.cross(lever, force)
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._q_view.copy(), self._dq_view.copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset (s)."""
+        return self._time
+
+    def closure_error(self) -> float:
+        """Largest gap (m) between a rod end and its platform point, from the current qpos
+        (MuJoCo's body frames after ``mj_step`` are those of the step's start)."""
+        return closure_gap_qpos(self.data.qpos, *self._gap_args)
+
+    def closure_error_from_sites(self) -> float:
+        """The same gap from MuJoCo's own site positions after recomputing the kinematics
+        (slow; the independent cross-check of :meth:`closure_error` in the tests)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        gaps = [d.site_xpos[m.eq_obj1id[k]] - d.site_xpos[m.eq_obj2id[k]] for k in range(m.neq)]
+        return float(max(np.linalg.norm(g) for g in gaps))
+
+    def platform_pose(self) -> np.ndarray:
+        """Simulated platform pose (X, Y, Z, theta) from the bodies (not from the kinematics)."""
+        qpos = self.data.qpos
+        slide = qpos[_SLIDE_QPOS]
+        p = qpos[_PLATFORM_QPOS : _PLATFORM_QPOS + 3]
+        return np.array([p[0], p[1] - slide / 2, p[2], slide / self.description.theta_lever])
+
+    def energy(self) -> float:
+        """Kinetic plus gravitational potential energy (J) of the current state."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)  # the mass matrix of the current qpos, armature included
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        kinetic = 0.5 * float(d.qvel @ full @ d.qvel)
+        potential = -float(np.sum(m.body_mass * d.xipos[:, 2]) * m.opt.gravity[2])
+        return kinetic + potential
+
+    def render(self, width: int, height: int, path_points: np.ndarray | None) -> np.ndarray:
+        """RGB image through MuJoCo's offscreen renderer (EGL or OSMesa headless), with the
+        reference path painted over it in red."""
+        self._require()
+        from delta4_env.backends.mujoco.render import render
+
+        return render(self, width, height, path_points)
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            try:
+                self._renderer.close()
+            finally:
+                self._renderer = None
+
+    def open_viewer(self, path_points: np.ndarray | None) -> None:
+        raise BackendError(
+            "the MuJoCo backend has no interactive viewer: use render_mode='rgb_array'"
+        )
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._is_reset = False
+            self._close_renderer()
