@@ -119,6 +119,7 @@ def test_malformed_description_file_is_refused_by_name(tmp_path):
     assert out.returncode == 2 and str(bad) in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_benchmark_writes_the_results_json_contract_csv_and_figures(tmp_path):
     out = delta4(
         "benchmark",
