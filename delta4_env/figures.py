@@ -9,7 +9,17 @@ import numpy as np
 
 from delta4_env.evaluation import PAIRS, EpisodeTrace
 
+#: The paper's own styles for its four laws; every other controller (SSMC+RL, CTC, a plugin's)
+#: takes the next unused colour and line style of :data:`EXTRA_STYLES`, in order of appearance.
 STYLES = {"PID": ("k", ":"), "SPID": ("m", ":"), "SMC": ("b", ":"), "SSMC": ("r", "-")}
+EXTRA_STYLES = (
+    ("tab:green", "-."),
+    ("tab:orange", "--"),
+    ("tab:cyan", (0, (3, 1, 1, 1, 1, 1))),
+    ("tab:brown", (0, (5, 2))),
+    ("tab:olive", (0, (1, 1))),
+    ("tab:purple", "-"),
+)
 
 
 def _plt():
@@ -21,9 +31,21 @@ def _plt():
     return plt
 
 
-def _style(label: str) -> dict[str, str]:
-    color, line = STYLES.get(label, ("g", "-."))
-    return {"color": color, "linestyle": line}
+def styles(labels: list[str]) -> dict[str, dict[str, object]]:
+    """A distinct colour and line style per label: the paper's for its laws, then
+    :data:`EXTRA_STYLES` (cycled with thicker lines once all are used)."""
+    out: dict[str, dict[str, object]] = {}
+    extra = 0
+    for label in labels:
+        if label in STYLES:
+            color, line = STYLES[label]
+            out[label] = {"color": color, "linestyle": line}
+        else:
+            color, line = EXTRA_STYLES[extra % len(EXTRA_STYLES)]
+            width = 0.9 + 0.6 * (extra // len(EXTRA_STYLES))
+            out[label] = {"color": color, "linestyle": line, "linewidth": width}
+            extra += 1
+    return out
 
 
 def paper_figures(traces: Mapping[str, EpisodeTrace], out_dir: Path) -> list[Path]:
@@ -31,6 +53,7 @@ def paper_figures(traces: Mapping[str, EpisodeTrace], out_dir: Path) -> list[Pat
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     first = next(iter(traces.values()))
+    style = styles(list(traces))
     paths = []
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -52,7 +75,7 @@ def paper_figures(traces: Mapping[str, EpisodeTrace], out_dir: Path) -> list[Pat
                 ax.plot(first.t, np.degrees(first.q_ref[:, j]), color="0.5", lw=3, label="desired")
             for label, tr in traces.items():
                 y = tr.q[:, j] if fn is None else getattr(tr, fn)[:, j]
-                ax.plot(tr.t, np.degrees(y), lw=0.9, label=label, **_style(label))
+                ax.plot(tr.t, np.degrees(y), **{"linewidth": 0.9, **style[label]}, label=label)
             ax.set_title(f"Joint {PAIRS[j]}" if fn == "eps" else f"Joint {j + 1}")
             ax.set_ylabel("deg")
             ax.grid(alpha=0.3)

@@ -86,7 +86,10 @@ def test_evaluate_accepts_a_user_trajectory_from_pythonpath(tmp_path):
         (("evaluate", "--trajectory", "nope"), "unknown trajectory 'nope'"),
         (("evaluate", "--trajectory", "no_such_module:f"), "cannot import trajectory module"),
         (("evaluate", "--disturbance", "storm"), "unknown disturbance preset 'storm'"),
-        (("evaluate", "--backend", "gazebo"), "unknown backend 'gazebo'; valid: pybullet, analytic"),
+        (
+            ("evaluate", "--backend", "gazebo"),
+            "unknown backend 'gazebo'; valid: pybullet, analytic",
+        ),
         (
             ("evaluate", "--backend", "serial:/dev/does-not-exist", "--duration", "0.1"),
             "/dev/does-not-exist",
@@ -167,3 +170,13 @@ def test_perf_json_has_the_contract_keys():
     assert record["control_hz"] == 1000.0 and record["vector_envs"] == 2
     assert record["raw_physics_steps_per_s"] > 0 and record["env_steps_per_s"] > 0
     assert record["real_time_factor"] == pytest.approx(record["env_steps_per_s"] / 1000, rel=1e-2)
+
+
+def test_every_controller_in_a_figure_has_its_own_colour_and_line_style():
+    from delta4_env.figures import styles
+
+    labels = ["PID", "SPID", "SMC", "SSMC", "SSMC+RL", "CTC", "Gravity PD", "A", "B", "C", "D"]
+    got = styles(labels)
+    keys = {(str(s["color"]), str(s["linestyle"]), s.get("linewidth")) for s in got.values()}
+    assert len(keys) == len(labels)
+    assert got["SSMC"]["color"] == "r" and got["PID"]["linestyle"] == ":"  # the paper's
