@@ -41,9 +41,10 @@ log = logging.getLogger(__name__)
 STUDY_FILE = "study.json"
 EVENTS_FILE = "events.jsonl"
 FORMAT = 1
-#: Seconds between Ray Tune's experiment-state snapshots (its default is 10 s): what a killed
-#: driver can lose is the completions of the last period.
-CHECKPOINT_PERIOD_S = "1"
+#: Seconds between Ray Tune's experiment-state snapshots (its default is 10 s). 0: one after
+#: every step of Tune's loop, so a SIGKILLed driver loses no completed trial (measured: with
+#: 1 s, the last second's completions were rerun on --resume).
+CHECKPOINT_PERIOD_S = "0"
 
 
 class StudyError(Delta4Error, ValueError):
@@ -87,12 +88,15 @@ def _quiet_ray() -> None:
 
 
 def connect(
-    address: str | None = None, *, num_cpus: int | None = None, timeout_s: float = 25.0
+    address: str | None = None, *, num_cpus: int | None = None, timeout_s: float | None = None
 ) -> Cluster:
     """Join ``address`` (HOST:PORT, or "auto"), or start an embedded local Ray.
 
-    An already initialized Ray in this process is reused as it is.
+    An already initialized Ray in this process is reused as it is. ``timeout_s`` (default 25 s,
+    or $DELTA4_RAY_CONNECT_TIMEOUT_S) bounds the wait for a cluster that does not answer.
     """
+    if timeout_s is None:
+        timeout_s = float(os.environ.get("DELTA4_RAY_CONNECT_TIMEOUT_S", "25"))
     _quiet_ray()
     import ray
 
@@ -152,10 +156,10 @@ def disconnect(cluster: Cluster) -> None:
 
 
 # ---- the study directory -------------------------------------------------------------------
-def prepare_dir(out: str | Path, kind: str, config: dict[str, Any], resume: bool) -> dict:
-    """Check ``out`` for a new study (nothing there) or for ``resume`` (a study of this kind);
-    return the configuration the study runs with (on resume: the stored one, which must agree
-    with ``config`` on every key both hold)."""
+def check_dir(out: str | Path, kind: str, resume: bool) -> dict[str, Any] | None:
+    """Refuse an unusable study directory before anything starts: a new study where one is
+    (nothing is overwritten), or ``resume`` of no, a foreign or a corrupt study. Returns the
+    stored study document on resume."""
     out = Path(out)
     path = out / STUDY_FILE
     if not resume:
@@ -164,10 +168,7 @@ def prepare_dir(out: str | Path, kind: str, config: dict[str, Any], resume: bool
                 f"--out {out} already holds a study: pass --resume to continue it or choose "
                 "another --out"
             )
-        out.mkdir(parents=True, exist_ok=True)
-        doc = {"format": FORMAT, "kind": kind, "config": config, "created": time.time()}
-        path.write_text(json.dumps(doc, indent=2) + "\n")
-        return config
+        return None
     if not path.exists():
         raise StudyError(f"--resume: {path} not found: {out} holds no study to continue")
     try:
@@ -181,15 +182,30 @@ def prepare_dir(out: str | Path, kind: str, config: dict[str, Any], resume: bool
         raise StudyError(
             f"--resume: {out} holds a {stored_kind!r} study, not a {kind!r} one (foreign directory)"
         )
+    from ray import tune
+
+    if not tune.Tuner.can_restore(str((out / kind).resolve())):
+        raise StudyError(f"--resume: {out / kind} holds no restorable Ray Tune state (corrupt)")
+    return doc
+
+
+def prepare_dir(out: str | Path, kind: str, config: dict[str, Any], resume: bool) -> dict:
+    """:func:`check_dir`, then: a new study writes ``out/study.json``; a resumed one returns
+    the stored configuration, which must agree with ``config`` on every key both hold (None in
+    ``config``: not given)."""
+    out = Path(out)
+    doc = check_dir(out, kind, resume)
+    if doc is None:
+        out.mkdir(parents=True, exist_ok=True)
+        doc = {"format": FORMAT, "kind": kind, "config": config, "created": time.time()}
+        (out / STUDY_FILE).write_text(json.dumps(doc, indent=2) + "\n")
+        return config
+    stored = doc["config"]
     for key, value in config.items():
         if key in stored and stored[key] != value and value is not None:
             raise StudyError(
                 f"--resume: {key} = {value!r} differs from the study in {out} ({stored[key]!r})"
             )
-    from ray import tune
-
-    if not tune.Tuner.can_restore(str((out / kind).resolve())):
-        raise StudyError(f"--resume: {out / kind} holds no restorable Ray Tune state (corrupt)")
     return stored
 
 

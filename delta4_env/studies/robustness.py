@@ -123,8 +123,10 @@ def trial(config: dict[str, Any]) -> dict[str, Any]:
     common = config["common"]
     job = jobs(common)[int(config["index"])]
     rows = run_job(common, job)
+    drop = set(scenarios.FIELDS) - {"scenario"}  # the driver redraws them from (seed, index)
+    rows = [{k: v for k, v in r.items() if k not in drop} for r in rows]
     return {
-        "rows_json": json.dumps(rows),
+        "rows_json": json.dumps(rows, separators=(",", ":")),
         "n_rows": len(rows),
         "trial_wall_s": time.time() - t0,
         "t_start": t0,
@@ -144,15 +146,20 @@ def run(
 ) -> dict[str, Any]:
     """Run (or resume) the study; write the outputs into ``out``; return robustness.json."""
     engine.check_workers(workers)
+    asked = dataclasses.asdict(config)  # None: not given (on resume: the stored study's)
     config.validate()
     out = Path(out)
     t0 = time.perf_counter()
+    engine.check_dir(out, KIND, resume)
     cluster = engine.connect(address)
     try:
         slots = min(workers or cluster.cpus, cluster.cpus)
-        if config.chunk is None:
+        if config.chunk is None and not resume:  # on resume: the stored study's
             config.chunk = auto_chunk(config.samples, slots)
-        stored = engine.prepare_dir(out, KIND, dataclasses.asdict(config), resume)
+        given = dataclasses.asdict(config)
+        if resume:
+            given.update({k: asked[k] for k in ("duration", "recheck", "chunk")})
+        stored = engine.prepare_dir(out, KIND, given, resume)
         grid_jobs = jobs(stored)
         if cluster.address is None:
             engine.warm_caches()
@@ -175,16 +182,22 @@ def run(
         )
     if grid.missing:
         raise engine.StudyError(f"trials {grid.missing[:5]} did not finish; continue with --resume")
-    rows = [r for i in sorted(grid.metrics) for r in _rows(grid.metrics[i], i)]
+    rows = [r for i in sorted(grid.metrics) for r in _rows(grid.metrics[i], i, stored)]
     wall = time.perf_counter() - t0
     doc = summary(stored, rows, wall, workers, cluster, grid)
     write_outputs(out, doc, rows)
     return doc
 
 
-def _rows(metrics: dict[str, Any], index: int) -> list[dict[str, Any]]:
+def _rows(metrics: dict[str, Any], index: int, config: dict[str, Any]) -> list[dict[str, Any]]:
+    """A trial's rows with their scenarios' parameters (redrawn from the study seed)."""
     rows = json.loads(metrics["rows_json"])
+    cache: dict[int, dict[str, Any]] = {}
     for r in rows:
+        i = int(r["scenario"])
+        if i not in cache:
+            cache[i] = scenarios.draw(config["seed"], i, config["duration"]).as_dict()
+        r.update({**cache[i], **r})
         r["trial"] = index
         r["node_id"] = metrics.get("node_id")
     return rows

@@ -187,6 +187,7 @@ def run(
     config.validate()
     out = Path(out)
     t0 = time.perf_counter()
+    engine.check_dir(out, KIND, resume)
     cluster = engine.connect(address)
     try:
         stored = engine.prepare_dir(out, KIND, dataclasses.asdict(config), resume)
