@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import delta4_env  # noqa: F401  (registers Delta4Track-v0)
+import delta4_env  # registers one Gymnasium id per task (delta4_env.ENV_IDS)
 from delta4_env.env import Delta4TrackEnv
 
 SHORT = {"duration": 0.5, "disturbance": "none"}
@@ -70,29 +70,31 @@ def test_registered_in_the_gymnasium_registry():
     assert gym.spec("Delta4Track-v0").kwargs == {"task": "track"}
 
 
-def test_gymnasium_check_env_passes_with_zero_warnings():
+@pytest.mark.parametrize("env_id", delta4_env.ENV_IDS)
+def test_gymnasium_check_env_passes_with_zero_warnings(env_id: str):
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make("delta4_env:Delta4Track-v0", duration=0.2)
+    env = gym.make(f"delta4_env:{env_id}")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             check_env(env.unwrapped)
-        print(f"gymnasium check_env warnings: {len(caught)}")
+        print(f"{env_id}: gymnasium check_env warnings: {len(caught)}")
         assert [str(w.message) for w in caught] == []
     finally:
         env.close()
 
 
-def test_stable_baselines3_check_env_passes_with_zero_warnings():
+@pytest.mark.parametrize("env_id", delta4_env.ENV_IDS)
+def test_stable_baselines3_check_env_passes_with_zero_warnings(env_id: str):
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make("delta4_env:Delta4Track-v0", duration=0.2)
+    env = gym.make(f"delta4_env:{env_id}")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             check_env(env.unwrapped, warn=True)
-        print(f"stable-baselines3 check_env warnings: {len(caught)}")
+        print(f"{env_id}: stable-baselines3 check_env warnings: {len(caught)}")
         assert [str(w.message) for w in caught] == []
     finally:
         env.close()

@@ -10,7 +10,8 @@ this task unchanged. The platform carries ``payload`` kg (default 0.05).
 Reward: -(w_position |p - p*|^2 [mm^2] + w_theta (theta - theta*)^2 [deg^2] + w_effort |a|^2)
 with (p*, theta*) the target of the current move and (p, theta) the platform's true pose.
 ``info``: ``target`` (4,), ``target_index``, ``position_error_m``, ``theta_error_rad`` and
-``reached`` (within ``tolerance`` = (1 mm, 0.5 deg)).
+``reached`` (within ``tolerance`` = (2 mm, 2 deg): a pick-and-place tolerance; the paper's
+laws on paper-rig end each move within about 1 mm and 1 deg).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ class ReachTask(Task):
         position_weight: float = 1.0,
         theta_weight: float = 1.0,
         effort_weight: float = 0.0,
-        tolerance: tuple[float, float] = (1e-3, math.radians(0.5)),
+        tolerance: tuple[float, float] = (2e-3, math.radians(2.0)),
     ) -> None:
         super().__init__(description, dt)
         if isinstance(targets, bool) or not isinstance(targets, int) or not 1 <= targets <= 1000:
@@ -97,7 +98,10 @@ class ReachTask(Task):
             check_weight("theta", theta_weight) * (180.0 / math.pi) ** 2,  # per deg^2
             check_weight("effort", effort_weight),
         )
-        self.tolerance = (float(tolerance[0]), float(tolerance[1]))
+        tol = np.asarray(tolerance, dtype=float)
+        if tol.shape != (2,) or not np.all(np.isfinite(tol)) or np.any(tol <= 0):
+            raise ValueError(f"tolerance must be (metres, radians) > 0, got {tolerance!r}")
+        self.tolerance = (float(tol[0]), float(tol[1]))
         self.segment_steps = round((self.move_time + self.hold_time) / dt)
         self.waypoints = np.zeros((targets + 1, 4))
 
