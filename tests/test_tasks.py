@@ -27,7 +27,7 @@ def run_reach(controller: str, seed: int, backend: str = "pybullet", **options):
         done = False
         k = 0
         while not done:
-            obs, reward, terminated, truncated, info = env.step(policy.predict(obs)[0])
+            obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
             k += 1
             done = terminated or truncated
             assert not terminated, info.get("termination_reason")
