@@ -41,6 +41,7 @@ class Task:
     env: dict[str, Any]
     seed: int
     record: bool = False
+    gains: str | None = None  # a gains.toml for this controller (None: Table 1)
 
 
 def run_task(task: Task) -> tuple[Task, EpisodeResult]:
@@ -51,7 +52,7 @@ def run_task(task: Task) -> tuple[Task, EpisodeResult]:
 
     env = Delta4TrackEnv(**task.env)
     try:
-        policy = make_policy(task.controller, env)
+        policy = make_policy(task.controller, env, task.gains)
         return task, run_episode(env, policy, seed=task.seed, record=task.record)
     finally:
         env.close()
@@ -66,8 +67,13 @@ def plan(
     trajectory: str = "circle",
     description: str | None = None,
     duration: float | None = None,
+    gains: dict[str, str] | None = None,
 ) -> list[Task]:
-    """The paper runs (every controller x seed, seed 0 recorded for figures) + robustness."""
+    """The paper runs (every controller x seed, seed 0 recorded for figures) + robustness.
+
+    ``gains`` maps a controller name to a gains.toml that replaces its Table-1 gains.
+    """
+    gains = gains or {}
     base = {
         "trajectory": trajectory,
         "disturbance": disturbance,
@@ -75,7 +81,7 @@ def plan(
         "duration": duration,
     }
     tasks = [
-        Task("paper", label, spec, base, seed, record=seed == 0)
+        Task("paper", label, spec, base, seed, record=seed == 0, gains=gains.get(spec))
         for seed in range(seeds)
         for label, spec in controllers
     ]
@@ -83,7 +89,7 @@ def plan(
     robust = [(label, spec) for label, spec in controllers if label not in REFERENCE_ROWS]
     if fault:
         tasks += [
-            Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0)
+            Task(f"fault {fault}", label, spec, {**base, "fault": fault}, 0, gains=gains.get(spec))
             for label, spec in robust
         ]
     if payload:
@@ -94,7 +100,14 @@ def plan(
             payload_mass=dist_mod.preset(disturbance).payload_mass + payload,
         )
         tasks += [
-            Task(f"payload +{payload:g} kg", label, spec, {**base, "disturbance": heavy}, 0)
+            Task(
+                f"payload +{payload:g} kg",
+                label,
+                spec,
+                {**base, "disturbance": heavy},
+                0,
+                gains=gains.get(spec),
+            )
             for label, spec in robust
         ]
     # the slowest runs first, so that the pool does not end on one long episode

@@ -58,6 +58,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="seconds per run (default: one period of the circle, 10 s; shorter runs "
         "are smoke tests, not the paper's experiment)",
     )
+    p.add_argument(
+        "--gains",
+        action="append",
+        default=[],
+        metavar="TOML",
+        help="a gains.toml (delta4 tune) replacing its controller's Table-1 gains; repeatable",
+    )
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
@@ -79,6 +86,21 @@ def _rows(no_extras: bool) -> list[tuple[str, str]]:
         if name in available:
             rows.append((label, name))
     return rows
+
+
+def _gains_files(paths: list[str], specs: list[str]) -> dict[str, str]:
+    """controller name -> gains file, each file validated; one per controller in the table."""
+    from baselines.gains_file import load_gains
+
+    out: dict[str, str] = {}
+    for path in paths:
+        name, _ = load_gains(path)
+        if name not in specs:
+            raise ValueError(f"--gains {path}: holds {name!r} gains, not a row of this benchmark")
+        if name in out:
+            raise ValueError(f"--gains: two files for {name!r} ({out[name]}, {path})")
+        out[name] = path
+    return out
 
 
 def _progress(total: int):
@@ -153,14 +175,15 @@ def run(args: argparse.Namespace) -> int:
         dist_mod.parse_fault(fault)
     if not (args.payload >= 0):
         raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
     controllers = _rows(args.no_extras)
     if args.description is not None:
         from delta4_env import description as description_mod
 
         description_mod.load(args.description)  # refuse a bad file before starting workers
+    gains = _gains_files(args.gains, [spec for _, spec in controllers])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
     tasks = bench.plan(
         controllers,
         args.seeds,
@@ -169,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
         args.payload or None,
         description=args.description,
         duration=args.duration,
+        gains=gains,
     )
     bar, tick = _progress(len(tasks))
     try:
@@ -248,6 +272,7 @@ def run(args: argparse.Namespace) -> int:
         "trajectory": "circle",
         "duration_s": args.duration or 10.0,
         "description": args.description or "delta4_env/data/robot.toml",
+        "gains": gains,
         "robustness": robustness,
         "findings": checks,
         "sim_over_paper": ratios,
