@@ -1,8 +1,10 @@
-"""The emulated MCU: its state machine on a fake clock, then the emulator on a real pty."""
+"""The emulator on a real pseudo-terminal (each of the three MCUs), and the link fault injector.
+
+The MCU state machine itself is tested in tests/test_firmware_spec.py.
+"""
 
 from __future__ import annotations
 
-import math
 import os
 import select
 import time
@@ -10,199 +12,18 @@ import tty
 
 import numpy as np
 import pytest
+from mcu_bench import KINDS, have_firmware_tools
 
 from delta4_env import description
 from delta4_env.hardware import protocol as proto
 from delta4_env.hardware.emulator import Emulator
 from delta4_env.hardware.faults import FaultConfig, FaultInjector
-from delta4_env.hardware.mcu import Mcu, McuConfig
 from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
 
 DT = 1e-3
 DESC = description.load()
 S = proto.McuState
-
-
-class Bench:
-    """An MCU on a fake clock: send frames, read back decoded replies."""
-
-    def __init__(self, **changes: object) -> None:
-        self.mcu = Mcu(McuConfig.from_description(DESC, DT, 5, **changes), now=0.0)
-        self.mcu.set_measurement([0.4] * 4, [0.0] * 4)
-        self.now = 0.0
-        self.seq = 0
-        self.parser = proto.host_parser()
-
-    def send(self, t: proto.MsgType, **fields: object) -> list[proto.Message]:
-        self.seq += 1
-        (msg,) = proto.mcu_parser().feed(proto.encode(t, self.seq, **fields))
-        return self.parser.feed(b"".join(self.mcu.on_frame(msg, self.now)))
-
-    def one(self, t: proto.MsgType, **fields: object) -> proto.Message:
-        (reply,) = self.send(t, **fields)
-        return reply
-
-    def hello(self, **override: object) -> proto.Message:
-        fields = {"version": 1, "schema_hash": proto.SCHEMA_HASH, "control_period_us": 1000}
-        fields.update(override)
-        return self.one(proto.MsgType.HELLO, **fields)
-
-    def advance(self, seconds: float) -> list[proto.Message]:
-        """Tick at every period boundary up to now + seconds."""
-        out = []
-        end = self.now + seconds
-        k = round(self.now / DT)
-        while (k + 1) * DT <= end + 1e-12:
-            k += 1
-            self.now = k * DT
-            out += self.parser.feed(b"".join(self.mcu.tick(self.now)))
-        self.now = end
-        return out
-
-    def enabled(self) -> Bench:
-        assert self.hello().reply == proto.Reply.OK
-        assert self.one(proto.MsgType.ENABLE).mcu_state == S.ENABLED
-        return self
-
-
-# ---- the state machine ------------------------------------------------------------------
-def test_handshake_and_refusals_before_it() -> None:
-    b = Bench()
-    assert b.mcu.state == S.IDLE
-    assert b.one(proto.MsgType.ENABLE).reply == proto.Reply.REFUSED_STATE
-    assert b.one(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.REFUSED_STATE
-    assert b.mcu.applied == [0.0] * 4
-    ack = b.hello()
-    assert ack.type == proto.MsgType.HELLO_ACK and ack.echo_seq == b.seq
-    assert (ack.reply, ack.mcu_state, ack.watchdog_periods, ack.encoder_bits) == (0, 1, 5, 17)
-    assert ack.schema_hash == proto.SCHEMA_HASH and ack.control_period_us == 1000
-    assert b.one(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.REFUSED_STATE
-
-
-@pytest.mark.parametrize(
-    ("field", "value", "code"),
-    [
-        ("version", 2, proto.Reply.VERSION_MISMATCH),
-        ("schema_hash", proto.SCHEMA_HASH ^ 1, proto.Reply.SCHEMA_MISMATCH),
-        ("control_period_us", 2000, proto.Reply.PERIOD_MISMATCH),
-    ],
-)
-def test_handshake_mismatch(field: str, value: int, code: proto.Reply) -> None:
-    b = Bench()
-    ack = b.hello(**{field: value})
-    assert ack.reply == code and ack.mcu_state == S.IDLE
-    assert b.one(proto.MsgType.ENABLE).reply == proto.Reply.REFUSED_STATE
-
-
-def test_torque_applied_clamped_and_echoed() -> None:
-    b = Bench().enabled()
-    st = b.one(proto.MsgType.TORQUE, tau=[1.0, -2.0, 10.0, -10.0])
-    assert st.echo_seq == b.seq and st.reply == proto.Reply.OK
-    limit = DESC.peak_torque
-    assert b.mcu.applied == [1.0, -2.0, limit, -limit]
-    assert st.fault_flags & proto.Fault.TORQUE_CLAMPED
-    assert st.tau_applied == pytest.approx([1.0, -2.0, limit, -limit], rel=1e-6)
-    assert st.counts == (round(0.4 / DESC.encoder_resolution),) * 4
-    st = b.one(proto.MsgType.TORQUE, tau=[0.5] * 4)
-    assert not st.fault_flags & proto.Fault.TORQUE_CLAMPED
-
-
-def test_nan_torque_faults_and_is_not_applied() -> None:
-    b = Bench().enabled()
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    st = b.one(proto.MsgType.TORQUE, tau=[math.nan, 0.0, 0.0, 0.0])
-    assert st.reply == proto.Reply.BAD_VALUE and st.mcu_state == S.FAULT
-    assert st.fault_flags & proto.Fault.BAD_COMMAND and b.mcu.applied == [0.0] * 4
-    assert b.one(proto.MsgType.ENABLE).reply == proto.Reply.REFUSED_FAULT
-    assert b.one(proto.MsgType.DISABLE).mcu_state == S.DISABLED  # acknowledged
-    assert b.one(proto.MsgType.ENABLE).mcu_state == S.ENABLED
-
-
-def test_stale_sequence_dropped() -> None:
-    b = Bench().enabled()
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    b.seq -= 2  # a delayed duplicate
-    st = b.one(proto.MsgType.TORQUE, tau=[2.0] * 4)
-    assert st.reply == proto.Reply.STALE_SEQ and b.mcu.applied == [1.0] * 4
-
-
-def test_watchdog_trips_between_n_and_n_plus_one_periods() -> None:
-    b = Bench().enabled()
-    assert b.advance(0.1) == []  # not armed before the first command
-    assert b.mcu.state == S.ENABLED
-    b.now += 0.4e-3  # command mid-period
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    t_cmd = b.now
-    events = b.advance(0.0045)
-    assert events == [] and b.mcu.applied == [1.0] * 4
-    b.one(proto.MsgType.HEARTBEAT)  # heartbeats never feed the watchdog
-    events = b.advance(0.002)
-    (ev,) = events
-    assert ev.reply == proto.Reply.EVENT and ev.mcu_state == S.FAULT
-    assert ev.fault_flags & proto.Fault.WATCHDOG and ev.tau_applied == (0.0,) * 4
-    (lat,) = b.mcu.watchdog_latencies
-    assert 5 * DT < lat <= 6 * DT
-    assert lat == pytest.approx(math.ceil((t_cmd + 5 * DT) / DT) * DT - t_cmd)
-
-
-def test_estop_latched_until_explicit_clear() -> None:
-    b = Bench().enabled()
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    st = b.one(proto.MsgType.ESTOP, reason=int(proto.EstopReason.OPERATOR))
-    assert st.mcu_state == S.ESTOP and b.mcu.applied == [0.0] * 4
-    assert st.fault_flags & proto.Fault.ESTOP_HOST
-    for t in (proto.MsgType.ENABLE, proto.MsgType.DISABLE):
-        assert b.one(t).reply == proto.Reply.REFUSED_FAULT
-    assert b.one(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.REFUSED_FAULT
-    assert b.hello().mcu_state == S.ESTOP  # reconnecting does not clear it
-    b.advance(0.05)
-    assert b.mcu.state == S.ESTOP
-    st = b.one(proto.MsgType.ESTOP_CLEAR)
-    assert st.mcu_state == S.DISABLED and not st.fault_flags & proto.ESTOP_FAULTS
-    assert b.one(proto.MsgType.ENABLE).mcu_state == S.ENABLED
-
-
-def test_estop_button() -> None:
-    b = Bench().enabled()
-    b.mcu.estop_button = True
-    (ev,) = b.advance(DT)
-    assert ev.mcu_state == S.ESTOP and ev.fault_flags & proto.Fault.ESTOP_BUTTON
-    assert b.one(proto.MsgType.ESTOP_CLEAR).reply == proto.Reply.ESTOP_ACTIVE
-    b.mcu.estop_button = False
-    assert b.one(proto.MsgType.ESTOP_CLEAR).mcu_state == S.DISABLED
-
-
-def test_drive_alarm_fault() -> None:
-    b = Bench().enabled()
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    b.mcu.drive_alarm[1] = True
-    (ev,) = b.advance(DT)
-    assert ev.mcu_state == S.FAULT and ev.fault_flags & proto.Fault.DRIVE_ALARM_2
-    assert b.one(proto.MsgType.DISABLE).reply == proto.Reply.REFUSED_FAULT  # alarm still active
-    b.mcu.drive_alarm[1] = False
-    st = b.one(proto.MsgType.DISABLE)
-    assert st.mcu_state == S.DISABLED and st.fault_flags == 0
-
-
-def test_hard_joint_limit() -> None:
-    b = Bench().enabled()
-    b.mcu.set_measurement([DESC.joint_upper + 0.2, 0.4, 0.4, 0.4], [0.0] * 4)
-    (ev,) = b.advance(DT)
-    assert ev.fault_flags & proto.Fault.JOINT_LIMIT and ev.mcu_state == S.FAULT
-
-
-def test_new_session_never_inherits_enable() -> None:
-    b = Bench().enabled()
-    b.one(proto.MsgType.TORQUE, tau=[1.0] * 4)
-    assert b.hello().mcu_state == S.DISABLED and b.mcu.applied == [0.0] * 4
-
-
-def test_rx_errors_reported() -> None:
-    b = Bench().enabled()
-    b.mcu.on_bad_frame(3)
-    st = b.one(proto.MsgType.HEARTBEAT)
-    assert st.rx_bad_frames == 3 and st.fault_flags & proto.Fault.RX_ERROR
-    assert not b.one(proto.MsgType.HEARTBEAT).fault_flags & proto.Fault.RX_ERROR
+NO_TOOLS = have_firmware_tools()
 
 
 # ---- fault injection --------------------------------------------------------------------
@@ -286,77 +107,108 @@ class RawClient:
         os.close(self.fd)
 
 
-def _serve(watchdog_periods: int):
+def _kind_param(request: pytest.FixtureRequest) -> str:
+    kind = request.param
+    if kind != "python" and NO_TOOLS:
+        pytest.skip(NO_TOOLS)
+    return kind
+
+
+def _serve(kind: str, watchdog_periods: int):
     plant = DoubleIntegratorBackend(DT)
-    emu = Emulator(plant, DESC, watchdog_periods=watchdog_periods)
+    emu = Emulator(plant, DESC, watchdog_periods=watchdog_periods, mcu=kind)
     emu.start()
     client = RawClient(emu.device)
     yield emu, client, plant
     client.close()
     emu.stop()
+    assert emu.error is None, f"emulator thread crashed: {emu.error!r}"
 
 
-@pytest.fixture
-def served():
+@pytest.fixture(params=KINDS)
+def served(request: pytest.FixtureRequest):
     """Emulator + raw client, with a tolerant watchdog (50 ms: this box is shared and loaded)."""
-    yield from _serve(50)
+    yield from _serve(_kind_param(request), 50)
 
 
-@pytest.fixture
-def strict_served():
+@pytest.fixture(params=KINDS)
+def strict_served(request: pytest.FixtureRequest):
     """The spec's 5-period watchdog."""
-    yield from _serve(5)
+    yield from _serve(_kind_param(request), 5)
 
 
 def _hello(client: RawClient) -> proto.Message:
     return client.request(
-        proto.MsgType.HELLO, version=1, schema_hash=proto.SCHEMA_HASH, control_period_us=1000
+        proto.MsgType.HELLO,
+        version=proto.PROTOCOL_VERSION,
+        schema_hash=proto.SCHEMA_HASH,
+        control_period_us=1000,
     )
 
 
+def _wait_ticks(emu: Emulator, n: int) -> None:
+    t0 = emu.stats().ticks
+    deadline = time.monotonic() + 2.0
+    while emu.stats().ticks < t0 + n and time.monotonic() < deadline:
+        time.sleep(0.002)
+
+
 @pytest.mark.timeout(20)
-def test_emulator_serves_the_protocol_and_steps_per_command(served) -> None:
+def test_plant_runs_on_the_tick_with_the_torque_held(served) -> None:
+    """Spec point (e): the plant advances one period per tick under the held torque, whatever
+    the frames; stale and refused TORQUEs change nothing; with the servo off it is braked."""
     emu, client, plant = served
     assert emu.device.startswith("/dev/pts/")
     assert _hello(client).reply == proto.Reply.OK
-    assert client.request(proto.MsgType.ENABLE).mcu_state == S.ENABLED
+    _wait_ticks(emu, 20)
+    assert emu.stats().plant_steps == 0  # DISABLED: SON off, brakes hold the robot
     q_home = plant.joint_state()[0]
-    first = client.request(proto.MsgType.TORQUE, tau=[0.01] * 4)
-    # the reply samples the state at the instant the command is applied: before the step
+    assert client.request(proto.MsgType.ENABLE).mcu_state == S.ENABLED
+    first = client.request(proto.MsgType.TORQUE, tau=[0.02] * 4)
     assert np.allclose(np.asarray(first.counts) * DESC.encoder_resolution, q_home, atol=1e-4)
-    for _ in range(9):
-        client.request(proto.MsgType.TORQUE, tau=[0.01] * 4)
-    st = client.request(proto.MsgType.HEARTBEAT)  # answered after the last step completed
-    assert plant.steps == 10 and np.allclose(plant.last_tau, 0.01)
-    assert emu.stats().plant_steps == 10
-    assert np.all(np.asarray(st.counts) > first.counts[0])  # it moved under +torque
+    steps0, ticks0 = emu.stats().plant_steps, emu.stats().ticks
+    stale = client.request(proto.MsgType.TORQUE, tau=[-1.0] * 4)  # newer: applied
+    assert stale.reply == proto.Reply.OK
+    client.seq -= 5
+    assert client.request(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.STALE_SEQ
+    client.seq += 10
+    assert emu.stats().applied_torque == pytest.approx((-1.0,) * 4)
+    _wait_ticks(emu, 30)  # no more commands: the torque is held until the watchdog (50 ms)
+    st = emu.stats()
+    assert st.mcu_state == S.ENABLED
+    assert st.plant_steps - steps0 == pytest.approx(st.ticks - ticks0, abs=2)
+    assert st.torque_commands == 2
+    q_now = client.request(proto.MsgType.HEARTBEAT).counts
+    assert np.all(np.asarray(q_now) < first.counts[0])  # it moved under the held -1 N*m
+    client.request(proto.MsgType.DISABLE)
+    steps = emu.stats().plant_steps
+    _wait_ticks(emu, 20)
+    assert emu.stats().plant_steps == steps  # braked again
 
 
 @pytest.mark.timeout(20)
 def test_emulator_watchdog_on_stalled_host(strict_served) -> None:
-    """The host stops sending: zero torque within the watchdog time, on the emulator's clock."""
+    """The host stops sending after one command: zero torque after (N, N+1] periods on the
+    emulator's clock. One command arms the watchdog, so no earlier gap can trip it (no retry,
+    no skip); the bound allows for the emulator's own scheduling: the trip comes at the first
+    tick more than N periods after the command, however late that tick runs."""
     emu, client, _ = strict_served
     _hello(client)
-    for _attempt in range(5):  # a loaded machine may itself stall us > 5 ms before we mean to
-        client.request(proto.MsgType.DISABLE)
-        client.request(proto.MsgType.ENABLE)
-        for _ in range(20):
-            client.request(proto.MsgType.TORQUE, tau=[0.2] * 4)
-            time.sleep(DT / 2)
-        before = emu.stats()
-        if before.mcu_state == S.ENABLED:
-            break
-    else:
-        pytest.skip("machine too loaded to send 20 commands without a 5 ms gap")
-    assert np.allclose(before.applied_torque, 0.2)
+    client.request(proto.MsgType.ENABLE)
+    cmd = client.request(proto.MsgType.TORQUE, tau=[0.2] * 4)
+    assert cmd.reply == proto.Reply.OK and cmd.mcu_state == S.ENABLED
     events = [m for m in client.read(0.05) if m.reply == proto.Reply.EVENT]  # stall: 50 ms
     st = emu.stats()
-    assert st.watchdog_trips == before.watchdog_trips + 1 and st.mcu_state == S.FAULT
+    assert st.watchdog_trips == 1 and st.mcu_state == S.FAULT
     assert st.applied_torque == (0.0,) * 4
-    latency = st.watchdog_latencies_s[-1]
-    print(f"watchdog latency (emulator clock): {latency * 1e3:.3f} ms")
-    assert 5 * DT < latency <= 6 * DT + 4e-3  # (N, N+1] periods, plus OS wake-up slack
-    assert events and events[-1].fault_flags & proto.Fault.WATCHDOG
+    (latency,) = st.watchdog_latencies_s
+    (ev,) = events
+    assert ev.fault_flags & proto.Fault.WATCHDOG
+    assert (ev.mcu_time_us - cmd.mcu_time_us) * 1e-6 == pytest.approx(latency, abs=1e-6)
+    print(f"watchdog latency ({st.mcu_kind}, emulator clock): {latency * 1e3:.3f} ms")
+    assert latency > 5 * DT
+    assert latency <= 6 * DT or st.ticks_late_max_s > 0  # a late tick is the only excuse
+    assert latency <= 6 * DT + st.ticks_late_max_s + 1e-6
 
 
 @pytest.mark.timeout(20)
@@ -394,9 +246,12 @@ def test_emulator_frozen_then_killed(served) -> None:
 
 
 @pytest.mark.timeout(20)
-def test_emulator_counts_corrupted_frames() -> None:
+@pytest.mark.parametrize("kind", KINDS)
+def test_emulator_counts_corrupted_frames(kind: str) -> None:
+    if kind != "python" and NO_TOOLS:
+        pytest.skip(NO_TOOLS)
     emu = Emulator(
-        DoubleIntegratorBackend(DT), DESC, faults=FaultConfig(corrupt_frames=0.3, seed=5)
+        DoubleIntegratorBackend(DT), DESC, faults=FaultConfig(corrupt_frames=0.3, seed=5), mcu=kind
     )
     emu.start()
     client = RawClient(emu.device)
@@ -411,6 +266,8 @@ def test_emulator_counts_corrupted_frames() -> None:
         assert st.link.frames_corrupted_rx > 30 and st.link.frames_corrupted_tx > 20
         answered = 200 - st.link.frames_corrupted_rx
         assert st.frames_rx == answered
+        # a hit on a SYNC byte is skipped, not counted: at most one bad frame per corruption
+        assert 0 < st.bad_frames_rx <= st.link.frames_corrupted_rx + 2
         assert got == answered - st.link.frames_corrupted_tx
         assert client.parser.stats.bad_frames >= 1
     finally:

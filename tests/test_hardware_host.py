@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from mcu_bench import KINDS, have_firmware_tools
 
 from delta4_env import description
 from delta4_env.backends.base import PlantConfig
@@ -37,12 +38,19 @@ pytestmark = pytest.mark.timeout(30)
 TOLERANT = 50
 
 
-class Rig:
-    """An emulator (double-integrator plant) in a thread and a host on its pty."""
+NO_TOOLS = have_firmware_tools()
 
-    def __init__(self, **emulator: object) -> None:
+
+class Rig:
+    """An emulator (double-integrator plant, one of the three MCUs) in a thread and a host on
+    its pty."""
+
+    def __init__(self, mcu: str = "python", **emulator: object) -> None:
+        if mcu != "python" and NO_TOOLS:
+            pytest.skip(NO_TOOLS)
         self.plant = DoubleIntegratorBackend(DT, inertia=0.01, damping=0.02)
         emulator.setdefault("watchdog_periods", TOLERANT)
+        emulator["mcu"] = mcu
         self.emu = Emulator(self.plant, DESC, **emulator)
         self.emu.start()
         self.host: SerialBackend | None = None
@@ -59,19 +67,26 @@ class Rig:
         assert self.emu.error is None, f"emulator thread crashed: {self.emu.error!r}"
 
 
-@pytest.fixture
-def rig():
-    r = Rig()
+@pytest.fixture(params=KINDS)
+def rig(request: pytest.FixtureRequest):
+    r = Rig(request.param)
     yield r
     r.close()
 
 
-@pytest.fixture
-def strict_rig():
+@pytest.fixture(params=KINDS)
+def strict_rig(request: pytest.FixtureRequest):
     """The spec's 5-period watchdog."""
-    r = Rig(watchdog_periods=5)
+    r = Rig(request.param, watchdog_periods=5)
     yield r
     r.close()
+
+
+def _until(cond, timeout: float = 2.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.002)
+    assert cond()
 
 
 def _pd(host: SerialBackend, target: np.ndarray, steps: int, kp: float = 8.0, kd: float = 0.4):
@@ -172,6 +187,7 @@ def test_non_finite_never_reaches_the_wire(rig: Rig, bad: float) -> None:
     host = rig.connect()
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     host.step(np.zeros(4))
+    _until(lambda: rig.emu.stats().torque_commands == 1)  # the reply may have come late
     before = rig.emu.stats()
     with pytest.raises(ValueError, match="must be finite"):
         host.step(np.array([0.0, bad, 0.0, 0.0]))
@@ -199,12 +215,23 @@ def test_any_exception_in_step_sends_estop(rig: Rig, monkeypatch: pytest.MonkeyP
 
 
 def test_safety_layer_limits_the_command(rig: Rig) -> None:
-    host = rig.connect(torque_scale=0.5)
+    host = rig.connect(torque_scale=0.3)
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     host.step(np.array([10.0, -10.0, 0.1, 0.0]))
-    half = 0.5 * DESC.peak_torque
-    assert np.allclose(rig.emu.stats().applied_torque, [half, -half, 0.1, 0.0], atol=1e-6)
+    part = 0.3 * DESC.peak_torque  # below the MCU's clamp (command_full_scale_torque)
+    assert part < DESC.command_full_scale_torque
+    assert np.allclose(rig.emu.stats().applied_torque, [part, -part, 0.1, 0.0], atol=1e-6)
     assert host.safety_flags & FLAG_TORQUE
+    assert not host.fault_flags & proto.Fault.TORQUE_CLAMPED
+
+
+def test_mcu_clamps_at_the_full_scale_torque(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.array([3.0, -3.0, 0.1, 0.0]))
+    lim = DESC.command_full_scale_torque
+    assert np.allclose(host.applied_torque, [lim, -lim, 0.1, 0.0], atol=1e-6)
+    assert host.fault_flags & proto.Fault.TORQUE_CLAMPED
 
 
 def test_reset_cannot_teleport(rig: Rig) -> None:
@@ -258,39 +285,27 @@ def test_reset_after_idle_watchdog_trip(rig: Rig) -> None:
     _pd(host, host.joint_state()[0], 10)
 
 
-def _steps_then_stall(rig: Rig, host: SerialBackend, steps: int, attempts: int = 5) -> None:
-    """Run ``steps`` PD steps without a watchdog trip, retrying if a scheduling hiccup of a
-    loaded machine trips the 5-period watchdog before the deliberate stall."""
-    for _ in range(attempts):
-        try:
-            host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
-            _pd(host, host.joint_state()[0] + 0.02, steps)
-            return
-        except BackendError:
-            host.reconnect()
-            host.clear_estop()
-    pytest.skip(f"machine too loaded: the host never ran {steps} periods without a 5 ms gap")
-
-
 def test_watchdog_on_host_stall(strict_rig: Rig) -> None:
+    """The spec's 5-period watchdog: the host activates, sends one command, then stalls. One
+    command is all it takes to arm the watchdog, so no scheduling gap of a loaded machine can
+    trip it earlier (no retry, no skip)."""
     rig = strict_rig
     host = rig.connect()
-    _steps_then_stall(rig, host, 30)
-    trips = rig.emu.stats().watchdog_trips
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.full(4, 0.05))
+    assert rig.emu.stats().watchdog_trips == 0 or host.state == L.ERROR
     time.sleep(0.05)  # the host stalls
     st = rig.emu.stats()
-    assert st.watchdog_trips == trips + 1 and st.mcu_state == S.FAULT
+    assert st.watchdog_trips == 1 and st.mcu_state == S.FAULT
     assert st.applied_torque == (0.0,) * 4
-    latency = st.watchdog_latencies_s[-1]
-    print(f"watchdog latency on host stall (emulator clock): {latency * 1e3:.3f} ms")
-    assert 5 * DT < latency <= 6 * DT + 4e-3  # (N, N+1] periods + OS wake-up slack
+    (latency,) = st.watchdog_latencies_s
+    print(f"watchdog latency on host stall ({st.mcu_kind}): {latency * 1e3:.3f} ms")
+    assert 5 * DT < latency <= 6 * DT + st.ticks_late_max_s + 1e-6
     with pytest.raises(BackendError, match="WATCHDOG"):
         host.step(np.zeros(4))
     assert host.state == L.ERROR
     # the same figure as the host sees it, from the MCU's timestamps in its STATE frames
-    seen = host.watchdog_latency_mcu()
-    # both clocks are the emulator's, but the host reads its STATE frames late on a loaded box
-    assert seen is not None and abs(seen - latency) < 5e-3
+    assert host.watchdog_latency_mcu() == pytest.approx(latency, abs=1e-6)
 
 
 def test_dead_link_emulator_killed(rig: Rig) -> None:
@@ -429,16 +444,14 @@ def test_with_pybullet_plant() -> None:
     try:
         q_home = plant.joint_state()[0]
         host.reset(q_home, np.zeros(4), np.asarray(DESC.home_pose))
-        steps0 = emu.stats().plant_steps  # the arms sag while idle: reset may approach first
+        steps0 = emu.stats().plant_steps
         g = np.zeros(4)
         for _ in range(400):  # PD + integral on gravity around the home pose
             q, dq = host.joint_state()
             g += 0.5 * (q_home - q)
             host.step(np.clip(30.0 * (q_home - q) - 1.0 * dq + g, -3.0, 3.0))
-        deadline = time.monotonic() + 2.0  # the emulator thread may still be on the last frames
-        while emu.stats().plant_steps < steps0 + 400 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        assert host.state == L.ACTIVE and emu.stats().plant_steps == steps0 + 400
+        assert host.state == L.ACTIVE
+        assert emu.stats().plant_steps >= steps0 + 390  # one per tick while enabled
         assert np.abs(plant.joint_state()[0] - q_home).max() < 0.1
     finally:
         host.close()

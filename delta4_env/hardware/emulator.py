@@ -1,15 +1,16 @@
-"""The rig in software: the MCU protocol served on a pseudo-terminal, a simulated robot behind it.
+"""The rig in software: an MCU served on a pseudo-terminal, a simulated robot behind it.
 
-``Emulator(backend, description)`` opens a pty pair (``os.openpty``); the host opens
-:attr:`Emulator.device` like any serial port. The emulated MCU (:class:`~.mcu.Mcu`) answers
-every frame and runs its 1 kHz tick on the emulator's own monotonic clock: the torque watchdog,
-the e-stop input and the drive alarms are timed there.
+``Emulator(backend, description, mcu="python"|"c"|"thumb")`` opens a pty pair
+(``os.openpty``); the host opens :attr:`Emulator.device` like any serial port. The MCU (the
+Python reference, the C core, or its Cortex-M4 build under Unicorn: :mod:`.mcu_select`)
+answers every frame and runs its 1 kHz tick on the emulator's monotonic clock.
 
-Physics is *command-clocked*: each received TORQUE frame first gets its STATE reply (the joint
-state at the instant the command is applied, as on the rig), then the backend is stepped once
-with the torque the MCU actually outputs (zero unless ENABLED). While no command arrives the
-plant is frozen, but the watchdog keeps counting; the latency from the last command to zero
-torque is recorded in :attr:`EmulatorStats.watchdog_latencies_s`.
+Physics is *tick-clocked*, as on the rig (docs/protocol.md section 7): at every tick the plant
+is advanced one period under the torque the MCU outputs (the last fresh command, held), then the
+encoders are sampled and the MCU's tick runs (watchdog, limits, e-stop, drive alarms). While
+the servo-on lines are off the robot is held by its brakes (the plant does not move, its
+velocity is zero), so a disabled or faulted rig stays where it stopped. A late emulator catches
+up at most ten periods at once. Frames never step the plant.
 """
 
 from __future__ import annotations
@@ -29,14 +30,18 @@ from delta4_env import kinematics
 from delta4_env.backends.base import Backend
 from delta4_env.description import RobotDescription
 from delta4_env.hardware.faults import FaultConfig, FaultInjector, FaultStats
-from delta4_env.hardware.mcu import Mcu, McuConfig
-from delta4_env.hardware.protocol import McuState, MsgType, decode, mcu_parser
+from delta4_env.hardware.mcu import IN_ALARM_1, IN_ENCODER_ERROR, IN_ESTOP, McuConfig, McuCore
+from delta4_env.hardware.mcu_select import make_mcu
+from delta4_env.hardware.protocol import McuState
+
+MAX_CATCH_UP = 10  # periods run back to back when the emulator itself was descheduled
 
 
 @dataclasses.dataclass(frozen=True)
 class EmulatorStats:
     """A snapshot of what the emulated rig saw."""
 
+    mcu_kind: str
     mcu_state: McuState
     fault_flags: int
     frames_rx: int
@@ -44,16 +49,19 @@ class EmulatorStats:
     frames_tx: int
     tx_dropped: int
     torque_commands: int
+    ticks: int
     plant_steps: int
     watchdog_trips: int
     watchdog_latencies_s: tuple[float, ...]
     applied_torque: tuple[float, ...]
     zero_torque_since: float | None  # emulator clock time the output last went to zero
+    tick_instructions_max: int | None  # Thumb build with counting: worst tick
+    ticks_late_max_s: float  # longest gap between two ticks beyond one period (scheduling)
     link: FaultStats
 
 
 class Emulator:
-    """Serve the protocol on a new pty for ``backend``; :meth:`start` a thread or :meth:`serve`."""
+    """Serve an MCU on a new pty for ``backend``; :meth:`start` a thread or :meth:`serve`."""
 
     def __init__(
         self,
@@ -65,6 +73,8 @@ class Emulator:
         q0: np.ndarray | None = None,
         config: McuConfig | None = None,
         busy_poll: bool = False,
+        mcu: str | McuCore = "python",
+        count_instructions: bool = False,
     ) -> None:
         self.backend = backend
         self.description = description
@@ -72,19 +82,27 @@ class Emulator:
             description, backend.control_dt, watchdog_periods
         )
         self.dt = self.config.control_dt
+        self._period_us = self.config.period_us
         self.injector = FaultInjector(faults)
         self.busy_poll = bool(busy_poll)  # spin instead of sleeping in select: MCU-like latency
         self._clock = time.monotonic
-        self.mcu = Mcu(self.config, self._clock())
-        self._parser = mcu_parser()
+        self.mcu: McuCore = (
+            make_mcu(mcu, self.config, count_instructions=count_instructions)
+            if isinstance(mcu, str)
+            else mcu
+        )
+        self._count = count_instructions and self.mcu.kind == "thumb"
+        self._tick_instr_max: int | None = None
         pose = np.asarray(description.home_pose, dtype=float)
         q = kinematics.inverse(description, pose) if q0 is None else np.asarray(q0, dtype=float)
         # One throw-away step first: a JIT-compiled plant pays its compile time now, not on the
-        # first command (which would stall the emulated MCU for hundreds of ms).
+        # first tick (which would stall the emulated MCU for hundreds of ms).
         backend.reset(q, np.zeros(4), pose)
         backend.step(np.zeros(4))
         backend.reset(q, np.zeros(4), pose)
-        self.mcu.set_measurement(*backend.joint_state())
+        self._pose = pose
+        self._braked = True
+        self.inputs = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR/LF translation, before anyone opens it
         os.set_blocking(self._master, False)
@@ -95,11 +113,19 @@ class Emulator:
         self._paused = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
+        self._t0 = self._clock()
         self._frames_tx = 0
         self._tx_dropped = 0
+        self._ticks = 0
         self._plant_steps = 0
+        self._wd_seen = 0
+        self._wd_latencies: list[float] = []
+        self._last_tick_us: int | None = None
+        self._late_max_us = 0
         self._zero_since: float | None = self._clock()
         self.error: BaseException | None = None
+        with self._lock:
+            self._tick(self._now_us())  # a first encoder sample before anyone connects
 
     # ---- running -------------------------------------------------------------------------
     def start(self) -> str:
@@ -124,6 +150,9 @@ class Emulator:
         finally:
             self._close_fds()
 
+    def _now_us(self) -> int:
+        return int((self._clock() - self._t0) * 1e6) & 0xFFFFFFFF
+
     def _loop(self) -> None:
         next_tick = self._clock() + self.dt
         while not self._stop.is_set():
@@ -145,16 +174,56 @@ class Emulator:
                 # emulator's own scheduling gaps must not count against the host's watchdog.
                 while self._receive(0.0):
                     pass
-                now = self._clock()
+                behind = int((self._clock() - next_tick) / self.dt) + 1
                 with self._lock:
-                    self._send(self.mcu.tick(now), now)
-                    self._track_zero(now)
-                next_tick += self.dt
-                if now - next_tick > 10 * self.dt:  # fell far behind: re-anchor, do not burst
-                    next_tick = now + self.dt
-            late = self.injector.pop_due(now)
+                    now_us = self._now_us()
+                    for _ in range(min(behind, MAX_CATCH_UP)):
+                        self._tick(now_us)
+                next_tick += behind * self.dt
+                if self._clock() - next_tick > MAX_CATCH_UP * self.dt:  # far behind: re-anchor
+                    next_tick = self._clock() + self.dt
+            late = self.injector.pop_due(self._clock())
             if late:
                 self._write(late)
+
+    def _tick(self, now_us: int) -> None:
+        """One period of the rig: plant step under the held torque (brakes when SON is off),
+        encoder sample, the MCU's tick."""
+        mcu = self.mcu
+        if mcu.servo_on:
+            try:
+                if self._braked:  # the brake held the robot still until now
+                    q, _ = self.backend.joint_state()
+                    pose, _ = kinematics.forward(self.description, q, self._pose)
+                    self.backend.reset(q, np.zeros(4), pose)
+                    self._braked = False
+                self.backend.step(np.asarray(mcu.torque, dtype=float))
+                self._plant_steps += 1
+            except Exception:  # a diverged plant is a rig fault, not an emulator crash
+                self._send(mcu.plant_fault(now_us))
+        else:
+            self._braked = True
+        q, _ = self.backend.joint_state()
+        self._send(mcu.tick(now_us, self.config.timer_counts(q), self.inputs))
+        self._ticks += 1
+        if self._last_tick_us is not None:
+            late = ((now_us - self._last_tick_us) & 0xFFFFFFFF) - self._period_us
+            self._late_max_us = max(self._late_max_us, late)
+        self._last_tick_us = now_us
+        if self._count:
+            n = mcu.instructions_last  # type: ignore[attr-defined]
+            self._tick_instr_max = max(self._tick_instr_max or 0, n)
+        self._after(now_us)
+
+    def _after(self, now_us: int) -> None:
+        st = self.mcu.status()
+        if st.watchdog_trips != self._wd_seen:
+            self._wd_seen = st.watchdog_trips
+            self._wd_latencies.append(st.watchdog_latency_us * 1e-6)
+        if any(self.mcu.torque):
+            self._zero_since = None
+        elif self._zero_since is None:
+            self._zero_since = self._t0 + now_us * 1e-6
 
     def _receive(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for bytes and handle them; True if any came."""
@@ -170,40 +239,18 @@ class Emulator:
                 return False
             raise
         if data:
-            self._on_bytes(data)
+            data = self.injector.rx(data)
+            with self._lock:
+                now_us = self._now_us()
+                self._send(self.mcu.receive(data, now_us))
+                self._after(now_us)
         return bool(data)
 
-    def _on_bytes(self, data: bytes) -> None:
-        data = self.injector.rx(data)
-        parser = self._parser
-        bad_before = parser.stats.bad_frames
-        frames = parser.feed_raw(data)
-        with self._lock:
-            self.mcu.on_bad_frame(parser.stats.bad_frames - bad_before)
-            for f in frames:
-                now = self._clock()
-                msg = decode(f.type, f.seq, f.payload)
-                self._send(self.mcu.on_frame(msg, now), now)
-                if msg.type == MsgType.TORQUE:
-                    self._step_plant(now)
-                self._track_zero(now)
-
-    def _step_plant(self, now: float) -> None:
-        try:
-            self.backend.step(np.array(self.mcu.applied))
-            self._plant_steps += 1
-            self.mcu.set_measurement(*self.backend.joint_state())
-        except Exception:  # a diverged plant is a rig fault, not an emulator crash
-            self._send(self.mcu.plant_fault(now), now)
-
-    def _track_zero(self, now: float) -> None:
-        if any(self.mcu.applied):
-            self._zero_since = None
-        elif self._zero_since is None:
-            self._zero_since = now
-
-    def _send(self, frames: list[bytes], now: float) -> None:
-        for frame in frames:
+    def _send(self, data: bytes) -> None:
+        if not data:
+            return
+        now = self._clock()
+        for frame in _split(data):
             self._frames_tx += 1
             out = self.injector.tx(frame, now)
             if out:
@@ -231,8 +278,9 @@ class Emulator:
     kill = stop  # the MCU vanishes: same effect on the host as pulling the USB cable
 
     def close(self) -> None:
-        """Stop, then close the backend."""
+        """Stop, then close the MCU and the backend."""
         self.stop()
+        self.mcu.close()
         self.backend.close()
 
     def _close_fds(self) -> None:
@@ -262,15 +310,28 @@ class Emulator:
         else:
             self._frozen.clear()
 
+    def _set_input(self, bit: int, active: bool) -> None:
+        """Change a board input; return once a tick has sampled it (if the MCU is running)."""
+        ticks = self._ticks
+        self.inputs = (self.inputs | bit) if active else (self.inputs & ~bit)
+        if self._thread is None or not self._thread.is_alive() or self._frozen.is_set():
+            return
+        deadline = time.monotonic() + 0.5
+        while self._ticks < ticks + 2 and time.monotonic() < deadline:
+            time.sleep(self.dt / 4)
+
     def press_estop(self) -> None:
-        self.mcu.estop_button = True
+        self._set_input(IN_ESTOP, True)
 
     def release_estop(self) -> None:
-        self.mcu.estop_button = False
+        self._set_input(IN_ESTOP, False)
 
     def set_drive_alarm(self, joint: int, active: bool = True) -> None:
         """Drive ``joint`` (0-based) asserts (or releases) its ALM output."""
-        self.mcu.drive_alarm[joint] = bool(active)
+        self._set_input(IN_ALARM_1 << joint, active)
+
+    def set_encoder_error(self, active: bool = True) -> None:
+        self._set_input(IN_ENCODER_ERROR, active)
 
     # ---- observing -----------------------------------------------------------------------
     @property
@@ -280,19 +341,36 @@ class Emulator:
 
     def stats(self) -> EmulatorStats:
         with self._lock:
-            m = self.mcu
+            st = self.mcu.status()
             return EmulatorStats(
-                mcu_state=m.state,
-                fault_flags=m.flags(),
-                frames_rx=self._parser.stats.frames,
-                bad_frames_rx=self._parser.stats.bad_frames,
+                mcu_kind=self.mcu.kind,
+                mcu_state=st.state,
+                fault_flags=st.flags,
+                frames_rx=st.frames_rx,
+                bad_frames_rx=st.rx_bad_frames,
                 frames_tx=self._frames_tx,
-                tx_dropped=self._tx_dropped,
-                torque_commands=m.torque_commands,
+                tx_dropped=self._tx_dropped + st.tx_overflows,
+                torque_commands=st.torque_commands,
+                ticks=self._ticks,
                 plant_steps=self._plant_steps,
-                watchdog_trips=m.watchdog_trips,
-                watchdog_latencies_s=tuple(m.watchdog_latencies),
-                applied_torque=tuple(float(x) for x in m.applied),
+                watchdog_trips=st.watchdog_trips,
+                watchdog_latencies_s=tuple(self._wd_latencies),
+                applied_torque=tuple(float(x) for x in self.mcu.torque),
                 zero_torque_since=self._zero_since,
+                tick_instructions_max=self._tick_instr_max,
+                ticks_late_max_s=self._late_max_us * 1e-6,
                 link=dataclasses.replace(self.injector.stats),
             )
+
+
+def _split(data: bytes) -> list[bytes]:
+    """The MCU's output split into its frames (the link faults act per frame)."""
+    out = []
+    i = 0
+    while i + 3 <= len(data):
+        size = data[i + 2] + 10
+        out.append(data[i : i + size])
+        i += size
+    if i < len(data):
+        out.append(data[i:])
+    return out

@@ -1,8 +1,12 @@
-"""The MCU firmware's logic as a pure state machine (no I/O, no threads, time passed in).
+"""The MCU firmware's logic in Python: the reference for docs/protocol.md sections 7-10.
 
-This is the executable form of docs/protocol.md sections 5-7: the emulator drives it from a
-pseudo-terminal, the tests drive it with a fake clock, and the STM32 firmware mirrors it
-(``on_frame`` is the UART/USB receive handler, ``tick`` the 1 kHz timer interrupt).
+:class:`Mcu` is the executable form of the spec, and the C core (``firmware/core/d4_core.c``)
+is its twin: fed the same bytes, ticks, encoder counts and inputs, both (and the Thumb build
+under Unicorn) write byte-identical output streams (``tests/test_firmware_equivalence.py``).
+So this module works like the firmware: time in integer microseconds, wrapping at 2^32; the
+velocity, the clamp and the torque in float32; the receiver fed bytes, not frames.
+
+All three MCUs share :class:`McuCore`'s interface, which the emulator drives.
 """
 
 from __future__ import annotations
@@ -10,6 +14,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
 
 from delta4_env.description import RobotDescription
 from delta4_env.hardware.protocol import (
@@ -18,30 +25,61 @@ from delta4_env.hardware.protocol import (
     N_JOINTS,
     PROTOCOL_VERSION,
     SCHEMA_HASH,
-    EstopReason,
     Fault,
     McuState,
-    Message,
     MsgType,
     Reply,
     encode,
+    mcu_parser,
     seq_newer,
 )
+
+# board inputs sampled at the tick (firmware/core/d4_proto.h D4_IN_*)
+IN_ESTOP = 1 << 0
+IN_ALARM_1 = 1 << 1  # bits 1..4: drive ALM outputs, joints 1..4
+IN_ENCODER_ERROR = 1 << 5
+I32_MIN, I32_MAX = -(2**31), 2**31 - 1
+F32 = np.float32
 
 
 @dataclasses.dataclass(frozen=True)
 class McuConfig:
-    """Firmware constants; ``hard_*`` are its own limits, outside the host's soft limits."""
+    """Firmware constants; ``hard_*`` are its own limits, outside the host's soft limits.
+
+    ``timer_counts_per_rev``: what the board's encoder timers count per joint revolution (None:
+    ``2**encoder_bits``, the wire unit); the MCU converts to wire counts and differentiates them
+    over one tick for the velocity, low-pass filtered by ``velocity_alpha`` (1: none).
+    """
 
     control_dt: float = 1e-3
     watchdog_periods: int = 5
-    torque_limit: float = 3.8  # N*m, the DAC clamp (= peak torque at full-scale volts)
+    torque_limit: float = 1.3  # N*m: command_full_scale_torque, the torque at full-scale volts
     encoder_bits: int = 17
     hard_lower: float = -math.inf  # rad
     hard_upper: float = math.inf  # rad
     hard_velocity: float = math.inf  # rad/s
+    timer_counts_per_rev: int | None = None
+    velocity_alpha: float = 1.0
+    enc_sign: tuple[int, int, int, int] = (1, 1, 1, 1)
+    enc_offset: tuple[int, int, int, int] = (0, 0, 0, 0)
     version: int = PROTOCOL_VERSION
     schema_hash: int = SCHEMA_HASH
+
+    def __post_init__(self) -> None:
+        if isinstance(self.watchdog_periods, bool) or not (
+            isinstance(self.watchdog_periods, int) and 1 <= self.watchdog_periods <= 0xFFFF
+        ):
+            raise ValueError(f"watchdog_periods must be 1..65535, got {self.watchdog_periods!r}")
+        if not (math.isfinite(self.control_dt) and 1e-4 <= self.control_dt <= 1.0):
+            raise ValueError(f"control_dt must be within 0.1 ms..1 s, got {self.control_dt!r}")
+        if not (math.isfinite(self.torque_limit) and self.torque_limit > 0):
+            raise ValueError(f"torque_limit must be > 0 N*m, got {self.torque_limit!r}")
+        if not 0.0 < self.velocity_alpha <= 1.0:
+            raise ValueError(f"velocity_alpha must be in (0, 1], got {self.velocity_alpha!r}")
+        if self.timer_counts_per_rev is not None and not self.timer_counts_per_rev >= 1:
+            raise ValueError("timer_counts_per_rev must be >= 1")
+        if any(s not in (1, -1) for s in self.enc_sign):
+            raise ValueError(f"enc_sign must be +1 or -1 per joint, got {self.enc_sign!r}")
 
     @classmethod
     def from_description(
@@ -53,17 +91,19 @@ class McuConfig:
         velocity_factor: float = 1.5,
         **changes: object,
     ) -> McuConfig:
-        """Limits from a description: hard joint band ``limit_margin`` outside the description's."""
-        return cls(
-            control_dt=control_dt,
-            watchdog_periods=watchdog_periods,
-            torque_limit=desc.peak_torque,
-            encoder_bits=desc.encoder_bits,
-            hard_lower=desc.joint_lower - limit_margin,
-            hard_upper=desc.joint_upper + limit_margin,
-            hard_velocity=desc.max_joint_velocity * velocity_factor,
-            **changes,  # type: ignore[arg-type]
-        )
+        """Limits from a description: hard joint band ``limit_margin`` outside the description's;
+        the clamp at the torque of full-scale volts (``command_full_scale_torque``)."""
+        values: dict[str, object] = {
+            "control_dt": control_dt,
+            "watchdog_periods": watchdog_periods,
+            "torque_limit": desc.command_full_scale_torque,
+            "encoder_bits": desc.encoder_bits,
+            "hard_lower": desc.joint_lower - limit_margin,
+            "hard_upper": desc.joint_upper + limit_margin,
+            "hard_velocity": desc.max_joint_velocity * velocity_factor,
+        }
+        values.update(changes)
+        return cls(**values)  # type: ignore[arg-type]
 
     @property
     def period_us(self) -> int:
@@ -71,129 +111,316 @@ class McuConfig:
 
     @property
     def resolution(self) -> float:
+        """One wire count, rad."""
         return 2.0 * math.pi / (2**self.encoder_bits)
+
+    @property
+    def counts_per_rev(self) -> int:
+        """Encoder timer counts per revolution."""
+        return self.timer_counts_per_rev or 2**self.encoder_bits
+
+    def _wire(self, rad: float) -> int:
+        if math.isinf(rad):
+            return I32_MAX if rad > 0 else I32_MIN
+        return max(I32_MIN, min(I32_MAX, round(rad / self.resolution)))
+
+    @property
+    def hard_lower_counts(self) -> int:
+        return self._wire(self.hard_lower)
+
+    @property
+    def hard_upper_counts(self) -> int:
+        return self._wire(self.hard_upper)
+
+    @property
+    def velocity_scale(self) -> float:
+        """rad/s per timer count per period, as the float32 the firmware stores."""
+        return float(F32(2.0 * math.pi / self.counts_per_rev / (self.period_us * 1e-6)))
+
+    def timer_counts(self, q: Sequence[float]) -> list[int]:
+        """What the board's encoder timers read at joint angles ``q`` (rad): the emulator's
+        encoders (sign and offset inverted, rounded to whole counts)."""
+        res = 2.0 * math.pi / self.counts_per_rev
+        out = []
+        for i, x in enumerate(q):
+            joint = math.floor(float(x) / res + 0.5)
+            out.append(max(I32_MIN, min(I32_MAX, (joint - self.enc_offset[i]) * self.enc_sign[i])))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class McuStatus:
+    """The MCU's state and counters (the same fields for the three MCUs)."""
+
+    state: McuState
+    faults: int  # latched
+    flags: int  # as sent: latched + live
+    session_open: bool
+    frames_rx: int
+    rx_bad_frames: int
+    torque_commands: int
+    watchdog_trips: int
+    watchdog_latency_us: int
+    events: int
+    tx_overflows: int
+    estop_reason: int
+    tx_seq: int
+    seq_floor: int
+    recovery: int
+
+
+class McuCore(Protocol):
+    """What the emulator needs from an MCU: the Python reference, the C core, the Thumb build."""
+
+    kind: str
+    config: McuConfig
+
+    def receive(self, data: bytes, now_us: int) -> bytes: ...
+
+    def tick(self, now_us: int, timer: Sequence[int], inputs: int) -> bytes: ...
+
+    def plant_fault(self, now_us: int) -> bytes: ...
+
+    @property
+    def torque(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def servo_on(self) -> bool: ...
+
+    def status(self) -> McuStatus: ...
+
+    def close(self) -> None: ...
+
+
+def _div_round(n: int, d: int) -> int:
+    """Round half away from zero, clamped to i32 (firmware's div_round)."""
+    q = (n + d // 2) // d if n >= 0 else -((-n + d // 2) // d)
+    return max(I32_MIN, min(I32_MAX, q))
+
+
+def _i32(x: int) -> int:
+    x &= 0xFFFFFFFF
+    return x - (1 << 32) if x & 0x80000000 else x
 
 
 class Mcu:
-    """One MCU. Feed it decoded frames and 1 kHz ticks; it returns the frames to send back.
+    """The reference MCU. Feed it bytes and 1 kHz ticks; it returns the bytes to send back.
 
-    The measured joint state comes in through :meth:`set_measurement`; the torque it outputs to
-    the drives is :attr:`applied` (zero whenever the state is not ENABLED).
+    :attr:`torque` is what it outputs to the drives (zero unless ENABLED), :attr:`servo_on`
+    the SON lines.
     """
 
-    def __init__(self, config: McuConfig, now: float = 0.0) -> None:
-        if config.watchdog_periods < 1:
-            raise ValueError("watchdog_periods must be >= 1")
+    kind = "python"
+
+    def __init__(self, config: McuConfig) -> None:
         self.config = config
-        self.t0 = now
+        self._parser = mcu_parser()
         self.state = McuState.IDLE
-        self.faults = Fault(0)  # latched flags
-        # 4-element state as plain lists: numpy is slow at this size
-        self.applied: list[float] = [0.0] * N_JOINTS
-        self.counts: list[int] = [0] * N_JOINTS
-        self.dq: list[float] = [0.0] * N_JOINTS
-        self.q: list[float] = [0.0] * N_JOINTS
-        # hardware inputs (set by the emulator's fault injection / the operator)
-        self.estop_button = False
-        self.drive_alarm = [False] * N_JOINTS
-        # bookkeeping
-        self._tx_seq = 0
-        self._last_rx_seq = 0
-        self._last_torque_seq: int | None = None
-        self._last_cmd_time = now
+        self.faults = 0
+        self.session_open = False
         self._armed = False
         self._clamped = False
         self._rx_error = False
+        self._recovery = 0
+        self._have_sample = False
+        self.estop_reason = 0
+        self.inputs = 0
+        self._seq_floor = 0
+        self._tx_seq = 0
+        self._last_rx_seq = 0
+        self._last_cmd_us = 0
+        self._prev = [0] * N_JOINTS
+        self.counts = [0] * N_JOINTS
+        self._dq = [F32(0.0)] * N_JOINTS
+        self._torque = [F32(0.0)] * N_JOINTS
         self.rx_bad_frames = 0
+        self.frames_rx = 0
         self.torque_commands = 0
         self.watchdog_trips = 0
-        self.watchdog_latencies: list[float] = []  # s, last fresh TORQUE -> zero torque
-        self.last_estop_reason: EstopReason | None = None
+        self.watchdog_latency_us = 0
+        self.events = 0
+        self._out: list[bytes] = []
+        self._bad_mark = 0
+        self._limit = F32(config.torque_limit)
+        self._vmax = F32(config.hard_velocity) if math.isfinite(config.hard_velocity) else None
+        self._vscale = F32(config.velocity_scale)
+        self._alpha = F32(config.velocity_alpha)
+        self._lo = config.hard_lower_counts
+        self._hi = config.hard_upper_counts
+        self._cpr = config.counts_per_rev
 
-    # ---- inputs --------------------------------------------------------------------------
-    def set_measurement(self, q: Sequence[float], dq: Sequence[float]) -> None:
-        """Latest encoder reading (rad, rad/s); quantised to counts as the real encoders are."""
-        res = self.config.resolution
-        self.q = [float(x) for x in q]
-        self.counts = [max(-(2**31), min(2**31 - 1, round(x / res))) for x in self.q]
-        self.dq = [max(-3e38, min(3e38, float(x))) for x in dq]
+    def close(self) -> None:
+        """Nothing to release (the interface of the three MCUs)."""
 
-    def on_bad_frame(self, n: int = 1) -> None:
-        """The receiver dropped ``n`` frames (CRC or header error)."""
+    # ---- outputs ---------------------------------------------------------------------------
+    @property
+    def torque(self) -> tuple[float, float, float, float]:
+        t = self._torque
+        return (float(t[0]), float(t[1]), float(t[2]), float(t[3]))
+
+    @property
+    def servo_on(self) -> bool:
+        return self.state == McuState.ENABLED
+
+    @property
+    def dq(self) -> list[float]:
+        return [float(x) for x in self._dq]
+
+    def flags(self) -> int:
+        """Latched faults plus the live bits, as sent."""
+        f = self.faults
+        if self._clamped:
+            f |= Fault.TORQUE_CLAMPED
+        if self._recovery:
+            f |= Fault.LIMIT_RECOVERY
+        if self._rx_error:
+            f |= Fault.RX_ERROR
+        return int(f)
+
+    def status(self) -> McuStatus:
+        return McuStatus(
+            McuState(self.state),
+            self.faults,
+            self.flags(),
+            self.session_open,
+            self.frames_rx,
+            self.rx_bad_frames,
+            self.torque_commands,
+            self.watchdog_trips,
+            self.watchdog_latency_us,
+            self.events,
+            0,
+            self.estop_reason,
+            self._tx_seq,
+            self._seq_floor,
+            self._recovery,
+        )
+
+    # ---- inputs ----------------------------------------------------------------------------
+    def receive(self, data: bytes, now_us: int) -> bytes:
+        """Bytes from the host at ``now_us``; returns the bytes to send back."""
+        now_us &= 0xFFFFFFFF
+        frames = self._parser.feed_raw(data)
+        total_bad = self._parser.stats.bad_frames
+        bad_seen = 0
+        for f in frames:
+            self._bad(f.bad_before)
+            bad_seen += f.bad_before
+            self._frame(f.type, f.seq, f.payload, now_us)
+        self._bad(total_bad - self._bad_mark - bad_seen)
+        self._bad_mark = total_bad
+        return self._flush()
+
+    def tick(self, now_us: int, timer: Sequence[int], inputs: int) -> bytes:
+        """The 1 kHz tick: encoder timer counts and board inputs (``IN_*``) sampled now."""
+        now_us &= 0xFFFFFFFF
+        cfg = self.config
+        state0, faults0 = self.state, self.faults
+        for i in range(N_JOINTS):
+            j = _i32(cfg.enc_sign[i] * int(timer[i]) + cfg.enc_offset[i])
+            self.counts[i] = _div_round(j * (1 << cfg.encoder_bits), self._cpr)
+            raw = F32(_i32(j - self._prev[i])) * self._vscale if self._have_sample else F32(0.0)
+            if self._alpha >= F32(1.0):
+                self._dq[i] = raw
+            else:
+                self._dq[i] = self._dq[i] + self._alpha * (raw - self._dq[i])
+            self._prev[i] = j
+        self._have_sample = True
+        self.inputs = inputs
+        if inputs & IN_ESTOP and not self.faults & Fault.ESTOP_BUTTON:
+            self.faults |= Fault.ESTOP_BUTTON
+            self._enter(McuState.ESTOP)
+        for i in range(N_JOINTS):
+            bit = int(Fault.DRIVE_ALARM_1) << i
+            if inputs & (IN_ALARM_1 << i) and not self.faults & bit:
+                self._trip(bit)
+        if inputs & IN_ENCODER_ERROR and not self.faults & Fault.ENCODER:
+            self._trip(Fault.ENCODER)
+        if self.state == McuState.ENABLED:
+            out = self._out_of_range()
+            self._recovery &= out
+            if out & ~self._recovery:
+                self._trip(Fault.JOINT_LIMIT)
+        vmax = self._vmax
+        if (
+            self.state == McuState.ENABLED
+            and vmax is not None
+            and any(abs(v) > vmax for v in self._dq)
+        ):
+            self._trip(Fault.OVERSPEED)
+        if self.state == McuState.ENABLED and self._armed:
+            age = (now_us - self._last_cmd_us) & 0xFFFFFFFF
+            if age > cfg.watchdog_periods * cfg.period_us:
+                self.watchdog_trips += 1
+                self.watchdog_latency_us = age
+                self._trip(Fault.WATCHDOG)
+        if self.state != state0 or self.faults != faults0:
+            self._state_frame(Reply.EVENT, now_us)
+        return self._flush()
+
+    def plant_fault(self, now_us: int) -> bytes:
+        """Emulator only: the simulated plant raised; a latched PLANT fault."""
+        if not self.faults & Fault.PLANT:
+            self._trip(Fault.PLANT)
+            self._state_frame(Reply.EVENT, now_us & 0xFFFFFFFF)
+        return self._flush()
+
+    # ---- frames ----------------------------------------------------------------------------
+    def _bad(self, n: int) -> None:
         if n > 0:
             self.rx_bad_frames += n
             self._rx_error = True
 
-    def on_frame(self, msg: Message, now: float) -> list[bytes]:
-        """Handle one valid host frame; return the reply frame(s)."""
-        self._last_rx_seq = msg.seq
-        handler = {
-            MsgType.HELLO: self._hello,
-            MsgType.ENABLE: self._enable,
-            MsgType.DISABLE: self._disable,
-            MsgType.TORQUE: self._torque,
-            MsgType.HEARTBEAT: self._heartbeat,
-            MsgType.ESTOP: self._estop,
-            MsgType.ESTOP_CLEAR: self._estop_clear,
-        }.get(msg.type)
-        if handler is None:  # an MCU -> host type sent to the MCU: ignore, as firmware would
-            return []
-        return handler(msg, now)
+    def _frame(self, type_: int, seq: int, payload: bytes, now: int) -> None:
+        self._last_rx_seq = seq
+        self.frames_rx += 1
+        if type_ == MsgType.HELLO:
+            self._hello(seq, payload, now)
+        elif type_ == MsgType.ENABLE:
+            self._enable(seq, now)
+        elif type_ == MsgType.DISABLE:
+            self._disable(now)
+        elif type_ == MsgType.TORQUE:
+            self._torque_frame(seq, payload, now)
+        elif type_ == MsgType.HEARTBEAT:
+            self._state_frame(Reply.OK, now)  # never feeds the watchdog
+        elif type_ == MsgType.ESTOP:
+            self.faults |= Fault.ESTOP_HOST
+            self.estop_reason = payload[0]
+            self._enter(McuState.ESTOP)
+            self._state_frame(Reply.OK, now)
+        elif type_ == MsgType.ESTOP_CLEAR:
+            self._estop_clear(now)
 
-    def plant_fault(self, now: float) -> list[bytes]:
-        """Emulator only: the simulated plant raised; treat it as a latched fault."""
-        return self._trip(Fault.PLANT, now)
-
-    # ---- the 1 kHz tick ------------------------------------------------------------------
-    def tick(self, now: float) -> list[bytes]:
-        """Timer interrupt: e-stop input, drive alarms, hard limits, the torque watchdog."""
+    def _hello(self, seq: int, payload: bytes, now: int) -> None:
         cfg = self.config
-        out: list[bytes] = []
-        if self.estop_button and not self.faults & Fault.ESTOP_BUTTON:
-            self.faults |= Fault.ESTOP_BUTTON
-            self._enter_estop()
-            out.append(self._state_frame(Reply.EVENT, now))
-        for i, alarm in enumerate(self.drive_alarm):
-            bit = Fault(int(Fault.DRIVE_ALARM_1) << i)
-            if alarm and not self.faults & bit:
-                out += self._trip(bit, now)
-        if self.state == McuState.ENABLED:
-            if any(not cfg.hard_lower <= x <= cfg.hard_upper for x in self.q):
-                out += self._trip(Fault.JOINT_LIMIT, now)
-            elif any(abs(v) > cfg.hard_velocity for v in self.dq):
-                out += self._trip(Fault.OVERSPEED, now)
-        if (
-            self.state == McuState.ENABLED
-            and self._armed
-            and now - self._last_cmd_time > cfg.watchdog_periods * cfg.control_dt
-        ):
-            self.watchdog_trips += 1
-            self.watchdog_latencies.append(now - self._last_cmd_time)
-            out += self._trip(Fault.WATCHDOG, now)
-        return out
-
-    # ---- handlers ------------------------------------------------------------------------
-    def _hello(self, msg: Message, now: float) -> list[bytes]:
-        cfg = self.config
-        if msg.version != cfg.version:
+        version = int.from_bytes(payload[0:2], "little")
+        schema = int.from_bytes(payload[2:6], "little")
+        period = int.from_bytes(payload[6:10], "little")
+        if version != cfg.version:
             reply = Reply.VERSION_MISMATCH
-        elif msg.schema_hash != cfg.schema_hash:
+        elif schema != cfg.schema_hash:
             reply = Reply.SCHEMA_MISMATCH
-        elif msg.control_period_us != cfg.period_us:
+        elif period != cfg.period_us:
             reply = Reply.PERIOD_MISMATCH
         else:
             reply = Reply.OK
-        # A new host session never inherits an enabled drive.
-        if self.state in (McuState.IDLE, McuState.DISABLED, McuState.ENABLED):
+        latched = self.state in (McuState.FAULT, McuState.ESTOP)
+        if reply == Reply.OK:
+            self.session_open = True
+            self._seq_floor = seq
+        else:
+            self.session_open = False
+        if not latched:
             self._zero()
             self.state = McuState.DISABLED if reply == Reply.OK else McuState.IDLE
-        self._last_torque_seq = None
-        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-        return [
+        flags = self.flags()
+        self._rx_error = False
+        self._send(
             encode(
                 MsgType.HELLO_ACK,
-                self._tx_seq,
-                echo_seq=msg.seq,
+                self._next_seq(),
+                echo_seq=seq,
                 version=cfg.version,
                 schema_hash=cfg.schema_hash,
                 control_period_us=cfg.period_us,
@@ -202,135 +429,139 @@ class Mcu:
                 encoder_bits=cfg.encoder_bits,
                 mcu_state=int(self.state),
                 reply=int(reply),
-                torque_limit=cfg.torque_limit,
-                fault_flags=int(self.faults),
-                mcu_time_us=self._time_us(now),
+                torque_limit=float(self._limit),
+                fault_flags=flags,
+                mcu_time_us=now,
             )
-        ]
+        )
 
-    def _enable(self, msg: Message, now: float) -> list[bytes]:
+    def _out_of_range(self) -> int:
+        return sum(1 << i for i, c in enumerate(self.counts) if not self._lo <= c <= self._hi)
+
+    def _enable(self, seq: int, now: int) -> None:
+        reply = Reply.OK
         if self.state == McuState.DISABLED:
             self._zero()
             self.state = McuState.ENABLED
-            self._armed = False  # armed by the first fresh TORQUE
-            self._last_torque_seq = None
-            reply = Reply.OK
-        elif self.state == McuState.ENABLED:
-            reply = Reply.OK
+            self._seq_floor = seq  # TORQUEs sent before this ENABLE are stale
+            self._recovery = self._out_of_range()
         elif self.state == McuState.IDLE:
             reply = Reply.REFUSED_STATE
-        else:
+        elif self.state != McuState.ENABLED:
             reply = Reply.REFUSED_FAULT
-        return [self._state_frame(reply, now)]
+        self._state_frame(reply, now)
 
-    def _disable(self, msg: Message, now: float) -> list[bytes]:
+    def _disable(self, now: int) -> None:
         reply = Reply.OK
         if self.state == McuState.ENABLED:
             self._zero()
             self.state = McuState.DISABLED
         elif self.state == McuState.FAULT:
-            # Acknowledge: clear the latched faults whose cause is gone.
-            still = Fault(0)
-            for i, alarm in enumerate(self.drive_alarm):
-                if alarm:
-                    still |= Fault(int(Fault.DRIVE_ALARM_1) << i)
-            self.faults = (self.faults & ~LATCHED_FAULTS) | still
-            if still:
+            still = ((self.inputs >> 1) & 0xF) << 8
+            if self.inputs & IN_ENCODER_ERROR:
+                still |= Fault.ENCODER
+            self.faults = (self.faults & ~LATCHED_FAULTS) | (self.faults & still)
+            if self.faults & LATCHED_FAULTS:
                 reply = Reply.REFUSED_FAULT
             else:
-                self.state = McuState.DISABLED
+                self.state = self._rest_state()
         elif self.state == McuState.ESTOP:
             reply = Reply.REFUSED_FAULT
-        return [self._state_frame(reply, now)]
+        self._state_frame(reply, now)
 
-    def _torque(self, msg: Message, now: float) -> list[bytes]:
+    def _torque_frame(self, seq: int, payload: bytes, now: int) -> None:
         if self.state != McuState.ENABLED:
             idle = self.state in (McuState.IDLE, McuState.DISABLED)
-            reply = Reply.REFUSED_STATE if idle else Reply.REFUSED_FAULT
-            return [self._state_frame(reply, now)]
-        tau = msg.tau
-        if not all(math.isfinite(x) for x in tau):
-            out = self._trip(Fault.BAD_COMMAND, now, event=False)
-            return [self._state_frame(Reply.BAD_VALUE, now), *out]
-        if self._last_torque_seq is not None and not seq_newer(msg.seq, self._last_torque_seq):
-            return [self._state_frame(Reply.STALE_SEQ, now)]
-        limit = self.config.torque_limit
-        self._clamped = any(abs(x) > limit for x in tau)
-        self.applied = [max(-limit, min(limit, x)) for x in tau]
-        self._last_torque_seq = msg.seq
-        self._last_cmd_time = now
+            self._state_frame(Reply.REFUSED_STATE if idle else Reply.REFUSED_FAULT, now)
+            return
+        if not seq_newer(seq, self._seq_floor):  # stale before values: not even looked at
+            self._state_frame(Reply.STALE_SEQ, now)
+            return
+        tau = np.frombuffer(payload, dtype="<f4")
+        if not np.all(np.isfinite(tau)):
+            self._trip(Fault.BAD_COMMAND)  # the reply reports it: no separate EVENT
+            self._state_frame(Reply.BAD_VALUE, now)
+            return
+        lim = self._limit
+        clamped = False
+        for i in range(N_JOINTS):
+            t = F32(tau[i])
+            if t > lim:
+                t, clamped = lim, True
+            elif t < -lim:
+                t, clamped = -lim, True
+            if self._recovery & (1 << i) and (
+                (self.counts[i] > self._hi and t > 0) or (self.counts[i] < self._lo and t < 0)
+            ):
+                t = F32(0.0)
+            self._torque[i] = t
+        self._clamped = clamped
+        self._seq_floor = seq
+        self._last_cmd_us = now
         self._armed = True
         self.torque_commands += 1
-        return [self._state_frame(Reply.OK, now)]
+        self._state_frame(Reply.OK, now)
 
-    def _heartbeat(self, msg: Message, now: float) -> list[bytes]:
-        return [self._state_frame(Reply.OK, now)]  # never feeds the torque watchdog
+    def _estop_clear(self, now: int) -> None:
+        reply = Reply.OK
+        if self.state == McuState.ESTOP:
+            if self.inputs & IN_ESTOP:
+                reply = Reply.ESTOP_ACTIVE
+            else:
+                self.faults &= ~ESTOP_FAULTS
+                self.state = McuState.FAULT if self.faults & LATCHED_FAULTS else self._rest_state()
+        self._state_frame(reply, now)
 
-    def _estop(self, msg: Message, now: float) -> list[bytes]:
-        self.faults |= Fault.ESTOP_HOST
-        try:
-            self.last_estop_reason = EstopReason(msg.reason)
-        except ValueError:
-            self.last_estop_reason = None
-        self._enter_estop()
-        return [self._state_frame(Reply.OK, now)]
+    # ---- helpers ---------------------------------------------------------------------------
+    def _rest_state(self) -> McuState:
+        return McuState.DISABLED if self.session_open else McuState.IDLE
 
-    def _estop_clear(self, msg: Message, now: float) -> list[bytes]:
-        if self.state != McuState.ESTOP:
-            return [self._state_frame(Reply.OK, now)]
-        if self.estop_button:
-            return [self._state_frame(Reply.ESTOP_ACTIVE, now)]
-        self.faults &= ~ESTOP_FAULTS
-        self.state = McuState.FAULT if self.faults & LATCHED_FAULTS else McuState.DISABLED
-        return [self._state_frame(Reply.OK, now)]
-
-    # ---- helpers -------------------------------------------------------------------------
     def _zero(self) -> None:
-        self.applied = [0.0] * N_JOINTS
+        self._torque = [F32(0.0)] * N_JOINTS
         self._clamped = False
         self._armed = False
+        self._recovery = 0
 
-    def _enter_estop(self) -> None:
+    def _enter(self, state: McuState) -> None:
         self._zero()
-        self.state = McuState.ESTOP
+        self.state = state
 
-    def _trip(self, bit: Fault, now: float, event: bool = True) -> list[bytes]:
-        self.faults |= bit
-        if self.state == McuState.ESTOP:
-            return []  # already at zero torque; the flag is recorded
-        self._zero()
-        self.state = McuState.FAULT
-        return [self._state_frame(Reply.EVENT, now)] if event else []
+    def _trip(self, bit: int) -> None:
+        self.faults |= int(bit)
+        if self.state not in (McuState.FAULT, McuState.ESTOP):
+            self._enter(McuState.FAULT)
 
-    def _time_us(self, now: float) -> int:
-        return int((now - self.t0) * 1e6) & 0xFFFFFFFF
+    def _next_seq(self) -> int:
+        self._tx_seq = (self._tx_seq + 1) & 0xFFFF  # the first frame after boot carries SEQ 1
+        return self._tx_seq
 
-    def flags(self) -> int:
-        """Latched faults plus the live bits, as sent in STATE."""
-        flags = int(self.faults)
-        if self._clamped:
-            flags |= Fault.TORQUE_CLAMPED
-        if self._rx_error:
-            flags |= Fault.RX_ERROR
-        return flags
+    def _send(self, frame: bytes) -> None:
+        self._out.append(frame)
 
-    def _state_frame(self, reply: Reply, now: float) -> bytes:
-        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-        frame = encode(
-            MsgType.STATE,
-            self._tx_seq,
-            mcu_time_us=self._time_us(now),
-            echo_seq=self._last_rx_seq,
-            mcu_state=int(self.state),
-            reply=int(reply),
-            fault_flags=self.flags(),
-            rx_bad_frames=self.rx_bad_frames & 0xFFFF,
-            counts=self.counts,
-            dq=self.dq,
-            tau_applied=self.applied,
-        )
+    def _flush(self) -> bytes:
+        out, self._out = b"".join(self._out), []
+        return out
+
+    def _state_frame(self, reply: Reply, now: int) -> None:
+        flags = self.flags()
         self._rx_error = False
-        return frame
+        if reply == Reply.EVENT:
+            self.events += 1
+        self._send(
+            encode(
+                MsgType.STATE,
+                self._next_seq(),
+                mcu_time_us=now,
+                echo_seq=self._last_rx_seq,
+                mcu_state=int(self.state),
+                reply=int(reply),
+                fault_flags=flags,
+                rx_bad_frames=self.rx_bad_frames & 0xFFFF,
+                counts=self.counts,
+                dq=[float(x) for x in self._dq],
+                tau_applied=list(self.torque),
+            )
+        )
 
 
-__all__ = ["Mcu", "McuConfig"]
+__all__ = ["IN_ALARM_1", "IN_ENCODER_ERROR", "IN_ESTOP", "Mcu", "McuConfig", "McuCore", "McuStatus"]

@@ -20,7 +20,7 @@ import zlib
 from collections.abc import Iterator
 from typing import Any
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 SYNC = b"\xa5\x5a"
 HEADER = struct.Struct("<BBH")  # LEN, TYPE, SEQ (after the two SYNC bytes)
 CRC = struct.Struct("<I")
@@ -85,6 +85,7 @@ class Fault(enum.IntFlag):
     DRIVE_ALARM_3 = 1 << 10
     DRIVE_ALARM_4 = 1 << 11
     PLANT = 1 << 12  # emulator only: the simulated plant raised
+    LIMIT_RECOVERY = 1 << 13  # live: a joint beyond its hard limit, only inward torque output
     RX_ERROR = 1 << 16  # live: at least one bad frame received since the previous STATE
 
 
@@ -198,12 +199,17 @@ assert max(PAYLOAD_SIZES.values()) <= MAX_PAYLOAD
 
 
 def schema_text() -> str:
-    """The canonical text of the layout table that :func:`schema_hash` hashes."""
+    """The canonical text that :func:`schema_hash` hashes: the layout table, then the codes
+    (states, replies, fault bits), so that a changed meaning changes the hash too."""
     lines = [f"delta4-proto/{PROTOCOL_VERSION} sync=a55a len:B type:B seq:H crc32:I le"]
     for t in sorted(LAYOUT):
         spec = LAYOUT[t]
         fields = ",".join(f"{f.name}:{f.fmt}" for f in spec.fields)
         lines.append(f"{int(t):02x} {t.name}({fields})")
+    lines.append("states " + " ".join(f"{s.name}={int(s)}" for s in McuState))
+    lines.append("replies " + " ".join(f"{r.name}={int(r)}" for r in Reply))
+    bits = " ".join(f"{f.name}={int(f).bit_length() - 1}" for f in Fault if f.name)
+    lines.append("faults " + bits)
     return "\n".join(lines) + "\n"
 
 
@@ -308,6 +314,7 @@ class RawFrame:
     seq: int
     payload: bytes
     raw: bytes
+    bad_before: int = 0  # bad frames detected in the same feed before this frame
 
 
 class Parser:
@@ -334,6 +341,7 @@ class Parser:
         out: list[RawFrame] = []
         i = 0
         n = len(buf)
+        bad_mark = self.stats.bad_frames
         while True:
             j = buf.find(SYNC, i)
             if j < 0:
@@ -358,9 +366,17 @@ class Parser:
                 self.stats.crc_errors += 1
                 i = j + 1
                 continue
+            bad = self.stats.bad_frames
             out.append(
-                RawFrame(type_, seq, bytes(buf[j + HEADER_SIZE : end]), bytes(buf[j : end + 4]))
+                RawFrame(
+                    type_,
+                    seq,
+                    bytes(buf[j + HEADER_SIZE : end]),
+                    bytes(buf[j : end + 4]),
+                    bad - bad_mark,
+                )
             )
+            bad_mark = bad
             self.stats.frames += 1
             i = end + CRC.size
         del buf[:i]

@@ -1,0 +1,23 @@
+"""Choose the MCU behind the emulator: ``python`` (the reference), ``c`` (the C core, host
+build) or ``thumb`` (the Cortex-M4F build under Unicorn): ``delta4 hil --mcu KIND``."""
+
+from __future__ import annotations
+
+from delta4_env.hardware.mcu import Mcu, McuConfig, McuCore
+
+MCU_KINDS = ("python", "c", "thumb")
+
+
+def make_mcu(kind: str, config: McuConfig, *, count_instructions: bool = False) -> McuCore:
+    """A fresh MCU of ``kind`` with ``config`` (the firmware is built on first use)."""
+    if kind == "python":
+        return Mcu(config)
+    if kind == "c":
+        from delta4_env.hardware.ccore import CMcu
+
+        return CMcu(config)
+    if kind == "thumb":
+        from delta4_env.hardware.thumb import ThumbMcu
+
+        return ThumbMcu(config, count_instructions=count_instructions)
+    raise ValueError(f"unknown MCU {kind!r}: choose one of {', '.join(MCU_KINDS)}")

@@ -1,0 +1,92 @@
+/* The MCU firmware's logic: the state machine of docs/protocol.md sections 7-10, pure.
+ *
+ * No I/O, no dynamic memory, no globals: time, received bytes, encoder counts and the board
+ * inputs come in as arguments; the frames to send accumulate in d4_core_t.tx and the outputs
+ * (torque per joint, servo-on) are fields. The board glue (d4_app.c through board.h) moves them
+ * to the hardware. The same code runs on the STM32F407, in the host shared library behind
+ * `delta4 hil --mcu c`, and as Cortex-M4 instructions under Unicorn (`--mcu thumb`).
+ */
+#ifndef D4_CORE_H
+#define D4_CORE_H
+
+#include <stdint.h>
+
+#include "d4_frame.h"
+#include "d4_proto.h"
+
+/* Firmware constants. All four-element arrays are per joint. The layout is plain 32-bit fields
+ * so that the host can write it into a mailbox of either build (x86_64 or Thumb) unchanged. */
+typedef struct {
+    uint32_t version;              /* D4_PROTOCOL_VERSION */
+    uint32_t schema_hash;          /* D4_SCHEMA_HASH */
+    uint32_t control_period_us;    /* 1000 */
+    uint32_t watchdog_periods;     /* N of the torque watchdog, >= 1 */
+    uint32_t encoder_bits;         /* unit of `counts` on the wire: 2 pi / 2^bits rad */
+    uint32_t timer_counts_per_rev; /* what the encoder timers count per joint revolution */
+    int32_t enc_sign[4];           /* +1 or -1: timer direction -> joint direction */
+    int32_t enc_offset[4];         /* timer counts added after the sign: joint zero */
+    int32_t hard_lower[4];         /* hard joint limits, wire counts */
+    int32_t hard_upper[4];
+    float torque_limit;            /* N*m, the clamp; announced in HELLO_ACK */
+    float hard_velocity;           /* rad/s, OVERSPEED above it */
+    float velocity_scale;          /* rad/s per timer count per period: 2 pi / cpr / T */
+    float velocity_alpha;          /* first-order filter of the differenced velocity; 1: none */
+} d4_config_t;
+
+#define D4_TX_MAX 1024u
+
+typedef struct {
+    d4_config_t cfg;
+    d4_parser_t parser;
+    /* state machine */
+    uint8_t state;
+    uint8_t session_open;   /* a HELLO answered OK, and no HELLO refused since */
+    uint8_t armed;          /* a fresh TORQUE applied since ENABLE: the watchdog runs */
+    uint8_t clamped;        /* the torque now output was clamped */
+    uint8_t rx_error;       /* a bad frame arrived since the last STATE or HELLO_ACK */
+    uint8_t recovery;       /* joints (bit i) in limit recovery: outward torque withheld */
+    uint8_t have_sample;    /* a previous encoder sample exists (velocity differencing) */
+    uint8_t estop_reason;   /* reason byte of the last ESTOP frame, as received */
+    uint32_t faults;        /* latched flags */
+    uint32_t inputs;        /* D4_IN_* as sampled at the last tick */
+    uint16_t seq_floor;     /* a TORQUE must be newer than this to be applied */
+    uint16_t tx_seq;        /* SEQ of the last frame sent */
+    uint16_t last_rx_seq;   /* SEQ of the last valid host frame */
+    uint32_t last_cmd_us;   /* time of the last fresh TORQUE */
+    /* joints */
+    int32_t prev_timer[4];
+    int32_t counts[4];      /* wire counts */
+    float dq[4];            /* rad/s */
+    float torque[4];        /* N*m output to the drives; 0 unless ENABLED */
+    /* counters */
+    uint32_t rx_bad_frames;
+    uint32_t frames_rx;
+    uint32_t torque_commands; /* TORQUEs applied */
+    uint32_t watchdog_trips;
+    uint32_t watchdog_latency_us; /* last fresh TORQUE -> zero torque, of the last trip */
+    uint32_t events;        /* unsolicited STATEs sent */
+    uint32_t tx_overflows;  /* frames not queued: tx full */
+    /* frames to send */
+    uint32_t tx_len;
+    uint8_t tx[D4_TX_MAX];
+} d4_core_t;
+
+/* Returns 0, or -1 for a configuration the core refuses (watchdog_periods 0, bad signs). */
+int d4_core_init(d4_core_t *c, const d4_config_t *cfg);
+
+/* Bytes received from the host at time now_us (us since boot, wrapping). */
+void d4_core_rx(d4_core_t *c, const uint8_t *data, uint32_t n, uint32_t now_us);
+
+/* The 1 kHz tick: encoder timer counts and board inputs (D4_IN_*) sampled now. */
+void d4_core_tick(d4_core_t *c, uint32_t now_us, const int32_t timer[4], uint32_t inputs);
+
+/* fault_flags as sent: latched plus live bits. */
+uint32_t d4_core_flags(const d4_core_t *c);
+
+/* Drop the queued frames once the board has taken them. */
+static inline void d4_core_tx_clear(d4_core_t *c) { c->tx_len = 0; }
+
+/* Emulator only: the simulated plant raised; a latched PLANT fault. */
+void d4_core_plant_fault(d4_core_t *c, uint32_t now_us);
+
+#endif
