@@ -1,17 +1,33 @@
 """``delta4 perf``: how fast the simulation runs (a benchmark, not a timed test).
 
 Measures, for one backend at the default settings (1 kHz control, the default disturbance
-preset, the paper circle):
+preset, the paper circle), in interleaved blocks (medians; a load change on a shared machine
+hits every figure alike), every block the same closed-loop motion (the circle from
+``reset(seed=0)``):
 
-- ``raw_physics_steps_per_s``: the model alone, the backend's physics step with torques
-  replayed from a recorded run (PyBullet: ``setJointMotorControlArray`` + ``stepSimulation``);
-- ``env_steps_per_s``: ``Delta4Track-v0`` with a joint PD controller in the loop;
+- ``env_steps_per_s``: ``Delta4Track-v0`` with a lean compiled joint PD in the loop;
+- ``raw_physics_steps_per_s``: the engine alone, **timed inside that loop**: each physics
+  step of the backend's engine (its ``engine_step`` attribute: PyBullet's ``stepSimulation``,
+  MuJoCo's ``mj_step``; a backend without one: its whole ``_step``) is timed on the real
+  closed-loop motion. (Until issue 11 this figure replayed recorded PD torques open loop on a
+  fresh reset: the robot left the circle within 0.25 s and the figure timed another motion.)
+  ``raw_definition`` says which: ``"engine-in-loop"``;
+- ``env_to_raw_ratio``: env steps/s over raw steps/s, now on the same motion;
 - ``real_time_factor``: env steps/s divided by the control rate;
+- ``env_ssmc_steps_per_s``: the env with the paper's SSMC controller (``baselines``) in the
+  loop, its ``predict`` included: what a user running a controller gets;
+- ``controller_us_per_step``: SSMC ``predict`` alone, us per step, timed in that loop;
+- ``ssmc_step_us``: where one step of the SSMC loop goes (us): ``engine`` (physics steps),
+  ``backend_other`` (the backend's step less its engine: validation, friction, state reads),
+  ``env_other`` (``env.step`` less the backend's step: the env's kernels, the task's reward,
+  the info dict), ``controller`` (``predict``), ``total`` (one loop iteration);
 - ``vector_steps_per_s``: env steps/s summed over a 2-process ``AsyncVectorEnv`` (the analytic
   backend reports robot-steps/s of one batched process instead, see its docs).
 
 ``--json`` prints one object: {"backend", "control_hz", "raw_physics_steps_per_s",
-"env_steps_per_s", "real_time_factor", "vector_envs", "vector_steps_per_s", ...}.
+"env_steps_per_s", "real_time_factor", "vector_envs", "vector_steps_per_s",
+"env_to_raw_ratio", "disturbance", "steps", "raw_definition", "env_ssmc_steps_per_s",
+"controller_us_per_step", "ssmc_step_us"}.
 """
 
 from __future__ import annotations
@@ -21,6 +37,8 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -75,41 +93,115 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def _env_block(env, policy: JointPD, steps: int) -> tuple[float, list[np.ndarray]]:
-    """Env steps/s over ``steps`` steps of the circle from reset, and the torques applied."""
+class _Timer:
+    """Wraps a callable and sums the seconds spent in it."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.fn = fn
+        self.seconds = 0.0
+        self.calls = 0
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+
+
+def _timers(backend) -> dict[str, _Timer]:
+    """Timers on the backend's public step and on its engine step, installed as instance
+    attributes (the env and the backend call them through the instance)."""
+    engine = "engine_step" if hasattr(backend, "engine_step") else "_step"
+    timers = {"backend": _Timer(backend.step), "engine": _Timer(getattr(backend, engine))}
+    backend.step = timers["backend"]
+    setattr(backend, engine, timers["engine"])
+    timers["_engine_attr"] = engine  # type: ignore[assignment]
+    return timers
+
+
+def _untime(backend, timers: dict[str, Any]) -> None:
+    del backend.step  # back to the class's method
+    engine = timers["_engine_attr"]
+    if engine == "_step":
+        del backend._step
+    else:
+        backend.engine_step = timers["engine"].fn
+
+
+def _block(env, act: Callable[[np.ndarray], np.ndarray], steps: int) -> float:
+    """Seconds for ``steps`` env steps of the circle from ``reset(seed=0)``, ``act`` in the loop."""
     obs, _ = env.reset(seed=0)
-    torques = []
     start = time.perf_counter()
     for _ in range(steps):
-        obs, _, term, trunc, info = env.step(policy(obs))
-        torques.append(info["torque"])
+        obs, _, term, trunc, _ = env.step(act(obs))
         if term or trunc:
-            obs, _ = env.reset()
-    return steps / (time.perf_counter() - start), torques
+            obs, _ = env.reset(seed=0)
+    return time.perf_counter() - start
 
 
-def _raw_block(env, torques: list[np.ndarray]) -> float:
-    """The model alone: the same torques replayed from the same start, physics only."""
+def _ssmc(env) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[], None]]:
+    """The paper's SSMC law as ``obs -> action`` (its ``predict``), and its reset."""
+    import baselines
+
+    law = baselines.make("ssmc", dt=env.dt, description=env.description)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return law.predict(obs)[0]
+
+    return act, law.reset
+
+
+def _rates(env, steps: int, blocks: int = 5) -> dict[str, Any]:
+    """Every figure of the env itself, from ``blocks`` rounds of four interleaved blocks (PD,
+    PD timed, SSMC, SSMC timed), each the same motion."""
+    pd = JointPD(env.description)
+    ssmc, ssmc_reset = _ssmc(env)
     backend = env.unwrapped.backend
-    env.reset(seed=0)
-    physics_step = getattr(backend, "physics_step", backend.step)
-    start = time.perf_counter()
-    for tau in torques:
-        physics_step(tau)
-    return len(torques) / (time.perf_counter() - start)
-
-
-def _rates(env, policy: JointPD, steps: int, blocks: int = 5) -> tuple[float, float]:
-    """(env, raw) steps/s: medians over interleaved blocks, so that a load change on a shared
-    machine hits both figures alike."""
-    _env_block(env, policy, 200)  # warm-up (numba kernels, caches)
-    env_rates, raw_rates = [], []
     per_block = max(100, steps // blocks)
+    _block(env, pd, 200)  # warm-up (numba kernels, caches)
+    _block(env, ssmc, 200)
+    physics_steps = per_block * backend.substeps
+    rows: dict[str, list[float]] = {
+        k: [] for k in ("env", "raw", "ssmc", "engine", "backend", "controller", "total")
+    }
     for _ in range(blocks):
-        rate, torques = _env_block(env, policy, per_block)
-        env_rates.append(rate)
-        raw_rates.append(_raw_block(env, torques))
-    return float(np.median(env_rates)), float(np.median(raw_rates))
+        rows["env"].append(per_block / _block(env, pd, per_block))
+        timers = _timers(backend)
+        try:
+            _block(env, pd, per_block)
+            rows["raw"].append(physics_steps / timers["engine"].seconds)
+        finally:
+            _untime(backend, timers)
+        ssmc_reset()
+        rows["ssmc"].append(per_block / _block(env, ssmc, per_block))
+        ssmc_reset()
+        controller = _Timer(ssmc)
+        timers = _timers(backend)
+        try:
+            total = _block(env, controller, per_block)
+        finally:
+            _untime(backend, timers)
+        rows["engine"].append(timers["engine"].seconds / per_block)
+        rows["backend"].append(timers["backend"].seconds / per_block)
+        rows["controller"].append(controller.seconds / per_block)
+        rows["total"].append(total / per_block)
+    med = {k: float(np.median(v)) for k, v in rows.items()}
+    us = 1e6
+    return {
+        "env": med["env"],
+        "raw": med["raw"],
+        "ssmc": med["ssmc"],
+        "controller_us": med["controller"] * us,
+        "breakdown": {
+            "engine": round(med["engine"] * us, 2),
+            "backend_other": round((med["backend"] - med["engine"]) * us, 2),
+            "env_other": round((med["total"] - med["controller"] - med["backend"]) * us, 2),
+            "controller": round(med["controller"] * us, 2),
+            "total": round(med["total"] * us, 2),
+        },
+    }
 
 
 def _vector_rate(
@@ -156,10 +248,11 @@ def measure(
         raise ValueError(f"--steps must be >= 100, got {steps}")
     env = Delta4TrackEnv(backend=backend, disturbance=disturbance, description=description)
     try:
-        env_rate, raw_rate = _rates(env, JointPD(env.description), steps)
+        rates = _rates(env, steps)
         control_hz = 1.0 / env.dt
     finally:
         env.close()
+    env_rate, raw_rate = rates["env"], rates["raw"]
     if backend == "analytic":
         from delta4_env.backends.analytic import batched_steps_per_second
 
@@ -180,6 +273,10 @@ def measure(
         "env_to_raw_ratio": round(env_rate / raw_rate, 3),
         "disturbance": disturbance,
         "steps": steps,
+        "raw_definition": "engine-in-loop",
+        "env_ssmc_steps_per_s": round(rates["ssmc"], 1),
+        "controller_us_per_step": round(rates["controller_us"], 2),
+        "ssmc_step_us": rates["breakdown"],
     }
     return out
 
@@ -191,10 +288,19 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
         return 0
     print(f"backend {result['backend']} at {result['control_hz']:g} Hz ({args.disturbance})")
-    print(f"  raw physics      {result['raw_physics_steps_per_s']:>12,.0f} steps/s")
+    print(
+        f"  raw physics      {result['raw_physics_steps_per_s']:>12,.0f} steps/s "
+        "(the engine's step, timed inside the env + PD loop)"
+    )
     print(
         f"  env + PD         {result['env_steps_per_s']:>12,.0f} steps/s "
         f"({result['env_to_raw_ratio']:.2f} x raw, {result['real_time_factor']:.2f} x real time)"
     )
+    print(
+        f"  env + SSMC       {result['env_ssmc_steps_per_s']:>12,.0f} steps/s "
+        f"(SSMC predict {result['controller_us_per_step']:.1f} us a step)"
+    )
+    parts = ", ".join(f"{k} {v:.1f}" for k, v in result["ssmc_step_us"].items())
+    print(f"  SSMC loop, us    {parts}")
     print(f"  vector ({result['vector_envs']})     {result['vector_steps_per_s']:>12,.0f} steps/s")
     return 0

@@ -29,7 +29,7 @@ fades commands near them, the MCU e-stops past them. A stop inside one engine on
 difference between the models (PyBullet used to have -35/85 deg and a +-3 rad slide).
 
 Rendering (``rgb_array``) goes through MuJoCo's offscreen renderer; headless it needs EGL or
-OSMesa (``MUJOCO_GL``, chosen as EGL when unset and no display exists, see :mod:`._gl`).
+OSMesa (``MUJOCO_GL``; EGL when unset and no display exists, see :mod:`.render`).
 """
 
 from delta4_env.backends.mujoco.backend import INTEGRATORS, MuJoCoBackend

@@ -6,19 +6,17 @@ import functools
 import logging
 import math
 
+import mujoco
 import numpy as np
 from numba import njit
 
 from delta4_env import kinematics
 from delta4_env.backends.base import Backend, Episode, PlantConfig
-from delta4_env.backends.mujoco import _gl  # noqa: F401  (picks a headless GL before mujoco)
 from delta4_env.backends.mujoco._gap import closure_gap_qpos
 from delta4_env.backends.mujoco.mjcf import model_xml
 from delta4_env.backends.urdf import ROD_SIDES
 from delta4_env.errors import BackendError, PhysicsError
 from delta4_env.friction import joint_loss
-
-import mujoco  # isort: skip  (after _gl: MUJOCO_GL is read at import)
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +128,10 @@ class MuJoCoBackend(Backend):
         m, d = self.model, self.data
         assert m.nq == _SLIDE_QPOS + 1 and m.nv == _SLIDE_DOF + 1, (m.nq, m.nv)
         self._half_a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "half_a")
-        self._unstable = d.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
+        warn = mujoco.mjtWarning
+        self._bad_qacc = d.warning[int(warn.mjWARN_BADQACC)]
+        self._bad_qvel = d.warning[int(warn.mjWARN_BADQVEL)]
+        self._bad_qpos = d.warning[int(warn.mjWARN_BADQPOS)]
         # views into mjData: strided slices, no copy, no per-step index arrays
         self._q_view = d.qpos[0 : 4 * _ARM_QPOS : _ARM_QPOS]
         self._dq_view = d.qvel[0 : 4 * _ARM_DOF : _ARM_DOF]
@@ -235,23 +236,38 @@ class MuJoCoBackend(Backend):
         """Apply ``tau`` (N*m) for one control period (``substeps`` physics steps)."""
         if not self._is_reset:
             raise BackendError("MuJoCo backend stepped before reset() (or after close())")
-        friction, pushed = self._has_friction, self._has_force
-        for _ in range(self.substeps):
-            if friction:
+        if self.substeps == 1 and not self._has_force:  # the default: no loop, no force
+            if self._has_friction:
                 _apply_loss(
                     self._tau_view, self._damping_view, tau, self._q_view, self._dq_view, self._loss
                 )
             else:
                 self._tau_view[:] = tau
-            if pushed:
-                self._push()
             self.engine_step()
             self._time += self.physics_dt
-        q, dq = self._q_view, self._dq_view
-        if not math.isfinite(q @ q + dq @ dq) or self._unstable.number:
+        else:
+            for _ in range(self.substeps):
+                if self._has_friction:
+                    _apply_loss(
+                        self._tau_view,
+                        self._damping_view,
+                        tau,
+                        self._q_view,
+                        self._dq_view,
+                        self._loss,
+                    )
+                else:
+                    self._tau_view[:] = tau
+                if self._has_force:
+                    self._push()
+                self.engine_step()
+                self._time += self.physics_dt
+        # MuJoCo flags a diverging state itself (huge or non-finite qpos, qvel, qacc)
+        if self._bad_qacc.number or self._bad_qvel.number or self._bad_qpos.number:
+            q = self._q_view
             raise PhysicsError(
                 f"MuJoCo backend: the simulation diverged at t = {self._time:.4g} s "
-                f"(non-finite or huge accelerations; q = {np.degrees(q).round(2).tolist()} deg)"
+                f"(non-finite or huge state; q = {np.degrees(q).round(2).tolist()} deg)"
             )
 
     def _push(self) -> None:

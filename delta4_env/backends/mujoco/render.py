@@ -1,34 +1,119 @@
 """Offscreen rendering of the MuJoCo model (``render_mode="rgb_array"``).
 
-MuJoCo's own renderer draws the scene into an offscreen framebuffer; it needs an OpenGL
-context: EGL or OSMesa headless (``MUJOCO_GL=egl`` / ``osmesa``), GLFW or GLX with a display.
-Where none can be created, :func:`render` raises :class:`BackendError` naming ``MUJOCO_GL``.
-The reference path is painted over the image in red (220, 30, 30), projected through the same
-camera, as the PyBullet backend does.
+MuJoCo's renderer draws the scene into an offscreen framebuffer; it needs an OpenGL context.
+The platform is ``MUJOCO_GL`` when set (``egl``, ``osmesa``, ``glfw``, ``glx``), otherwise EGL
+when no display exists (headless) and GLFW when one does. The context is made here, at the
+first render, whatever ``mujoco``'s own import-time choice was (importing ``mujoco`` before
+delta4 does not change anything). Where no context can be made, :func:`render` raises
+:class:`BackendError` naming ``MUJOCO_GL``. The reference path is painted over the image in red
+(220, 30, 30), projected through the same camera, as the PyBullet backend does.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import itertools
-import logging
-from typing import TYPE_CHECKING
+import os
+import warnings
+from typing import TYPE_CHECKING, Any
 
+import mujoco
 import numpy as np
 
-from delta4_env.backends.mujoco import _gl
+from delta4_env.backends.base import display_available
 from delta4_env.errors import BackendError
-
-import mujoco  # isort: skip
 
 if TYPE_CHECKING:
     from delta4_env.backends.mujoco.backend import MuJoCoBackend
-
-log = logging.getLogger(__name__)
 
 PATH_RGB = (220, 30, 30)
 #: Camera: looking at the workspace from the side and above (the PyBullet backend's view).
 LOOKAT_SCALE = (1.0, 1.0, 0.6)
 DISTANCE, AZIMUTH, ELEVATION = 1.4, 125.0, -25.0
+#: MUJOCO_GL value -> the module of mujoco that makes the context.
+_PLATFORMS = {
+    "egl": "mujoco.egl",
+    "osmesa": "mujoco.osmesa",
+    "glfw": "mujoco.glfw",
+    "glx": "mujoco.glfw",
+}
+
+
+def gl_platform() -> str:
+    """The OpenGL platform rendering uses: ``MUJOCO_GL``, else egl headless, else glfw."""
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        return chosen
+    return "glfw" if display_available() else "egl"
+
+
+def _no_context(platform: str, exc: BaseException) -> BackendError:
+    hint = (
+        "set MUJOCO_GL=egl (or MUJOCO_GL=osmesa with OSMesa installed)"
+        if not display_available()
+        else "set MUJOCO_GL=egl, osmesa or glfw"
+    )
+    text = " ".join(str(exc).split())
+    return BackendError(
+        f"MuJoCo cannot create an OpenGL context for rgb_array rendering "
+        f"(MUJOCO_GL={platform}): {type(exc).__name__}: {text}; {hint}"
+    )
+
+
+def _contexts(model: mujoco.MjModel, width: int, height: int) -> tuple[Any, mujoco.MjrContext]:
+    """(OpenGL context, MuJoCo render context), or BackendError naming MUJOCO_GL."""
+    platform = gl_platform()
+    if platform not in _PLATFORMS:
+        raise BackendError(
+            f"MUJOCO_GL={platform} is not an OpenGL platform MuJoCo knows: "
+            f"use one of {sorted(_PLATFORMS)}"
+        )
+    gl = None
+    try:
+        with warnings.catch_warnings():  # GLFW warns (and fails later) without a display
+            warnings.simplefilter("ignore")
+            gl = importlib.import_module(_PLATFORMS[platform]).GLContext(width, height)
+            gl.make_current()
+        context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+    except Exception as exc:  # the GL layers raise many types (ImportError, FatalError, ...)
+        if gl is not None:
+            with contextlib.suppress(Exception):
+                gl.free()
+        raise _no_context(platform, exc) from None
+    return gl, context
+
+
+class Offscreen:
+    """An OpenGL context, MuJoCo's render context and a scene, for images of one size."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+        self.width, self.height = width, height
+        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+        model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+        self._gl, self._context = _contexts(model, width, height)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
+        self.scene = mujoco.MjvScene(model, maxgeom=500)
+        self._option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+
+    def render(self, model: mujoco.MjModel, data: mujoco.MjData, camera: mujoco.MjvCamera):
+        """RGB (height, width, 3) uint8 of ``data``'s current frames."""
+        self._gl.make_current()
+        mujoco.mjv_updateScene(
+            model, data, self._option, None, camera, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+        mujoco.mjr_render(self._rect, self.scene, self._context)
+        rgb = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._context)
+        return np.flipud(rgb).copy()  # OpenGL's first row is the bottom one
+
+    def close(self) -> None:
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+            self._context = None
+            self._gl.free()
 
 
 def _camera(backend: MuJoCoBackend) -> mujoco.MjvCamera:
@@ -39,38 +124,20 @@ def _camera(backend: MuJoCoBackend) -> mujoco.MjvCamera:
     return cam
 
 
-def _renderer(backend: MuJoCoBackend, width: int, height: int):
-    """The backend's renderer of this size (made on first use, remade on a new size)."""
-    r = backend._renderer
-    if r is not None and (r.width, r.height) == (width, height):
-        return r
-    backend._close_renderer()
-    m = backend.model
-    m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), width)
-    m.vis.global_.offheight = max(int(m.vis.global_.offheight), height)
-    try:
-        backend._renderer = mujoco.Renderer(m, height, width)
-    except Exception as exc:  # the GL layer raises many types (ImportError, RuntimeError, ...)
-        raise BackendError(
-            f"MuJoCo cannot create an OpenGL context for rgb_array rendering "
-            f"(MUJOCO_GL={_gl.platform()}): {type(exc).__name__}: {exc}. Headless, set "
-            "MUJOCO_GL=egl (or MUJOCO_GL=osmesa with OSMesa installed) before starting Python"
-        ) from None
-    return backend._renderer
-
-
 def render(
     backend: MuJoCoBackend, width: int, height: int, path_points: np.ndarray | None
 ) -> np.ndarray:
     """An RGB image (height, width, 3) uint8 of the robot, its base and the reference path."""
     if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
         raise ValueError(f"render size must be positive integers, got {width}x{height}")
-    r = _renderer(backend, width, height)
+    r = backend._renderer
+    if r is None or (r.width, r.height) != (width, height):
+        backend._close_renderer()
+        r = backend._renderer = Offscreen(backend.model, width, height)
     m, d = backend.model, backend.data
     mujoco.mj_kinematics(m, d)  # the frames of the current qpos (mj_step leaves the last ones)
     mujoco.mj_camlight(m, d)
-    r.update_scene(d, camera=_camera(backend))
-    rgb = r.render().copy()
+    rgb = r.render(m, d, _camera(backend))
     if path_points is not None and len(path_points):
         _paint(rgb, r.scene.camera[0], np.asarray(path_points, dtype=float)[:, :3])
     return rgb
@@ -91,17 +158,15 @@ def _paint(rgb: np.ndarray, cam, points: np.ndarray) -> None:
     rel = points - np.asarray(cam.pos, dtype=float)
     depth = rel @ forward
     near = cam.frustum_near
-    # the frustum at the near plane: [left, right] x [bottom, top]
-    x_ndc = (near * (rel @ right) / depth - cam.frustum_center) / (
-        0.5 * (cam.frustum_top - cam.frustum_bottom) * width / height
-    )
-    y_ndc = (near * (rel @ up) / depth - 0.5 * (cam.frustum_top + cam.frustum_bottom)) / (
-        0.5 * (cam.frustum_top - cam.frustum_bottom)
-    )
-    cols = ((x_ndc + 1) / 2 * (width - 1)).round().astype(int)
-    rows = ((1 - y_ndc) / 2 * (height - 1)).round().astype(int)
+    half_h = 0.5 * (cam.frustum_top - cam.frustum_bottom)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_ndc = (near * (rel @ right) / depth - cam.frustum_center) / (half_h * width / height)
+        y_ndc = (near * (rel @ up) / depth - 0.5 * (cam.frustum_top + cam.frustum_bottom)) / half_h
+    visible = (depth > near) & np.isfinite(x_ndc) & np.isfinite(y_ndc)
+    cols = ((x_ndc[visible] + 1) / 2 * (width - 1)).round().astype(int)
+    rows = ((1 - y_ndc[visible]) / 2 * (height - 1)).round().astype(int)
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
             rr, cc = rows + dr, cols + dc
-            ok = (rr >= 0) & (rr < height) & (cc >= 0) & (cc < width) & (depth > near)
+            ok = (rr >= 0) & (rr < height) & (cc >= 0) & (cc < width)
             rgb[rr[ok], cc[ok]] = PATH_RGB
