@@ -1,10 +1,20 @@
-"""The analytic eq (5) model against the closed-chain PyBullet model.
+"""Three engines, one robot: PyBullet, MuJoCo and the analytic eq (5) model agree.
 
-Statics must agree closely: the lumped rod masses (half at each end) have the rods' exact
-centre of mass, so gravity is modelled exactly. Dynamics differ by the lumped model's known
-simplification: two end point masses give a rod the rotational inertia m L2^2 / 4 instead of a
-slender rod's m L2^2 / 12 (measured: 7-8 % of the excursion with the shipped rods; an
-exact-rod prototype halved that, and with 10x lighter rods the gap falls to 1.1-1.4 %).
+Each model is built from the same description and nothing else: PyBullet and MuJoCo simulate
+the closed chain (uniform bars and rods, two platform halves, eight loop constraints), the
+analytic model integrates eq (5) in joint space with the exact uniform-rod mass matrix. None
+has stops, damping or contacts. What is compared:
+
+- statics: the torque that holds each engine still at 20 poses is the analytic G(q);
+- open loop (holding torque plus 0.05 N*m at 2 Hz, 0.5 s, three poses), in % of the
+  excursion: converged (MuJoCo RK4 at 0.25 ms, analytic ROS2 at 0.25 ms) the analytic model and
+  MuJoCo are the same model (measured 4-6e-5 %); PyBullet (2 substeps) is 0.14-0.20 % off the
+  converged reference; at the shipped 1 ms settings the three stay within 0.6 %;
+- a passive fall: the energy each integrator loses in 0.2 s, and 0.3 s of free fall past the
+  old PyBullet stop (85 deg) in all three;
+- SSMC on the paper circle, disturbances off: the tracking RMSEs agree to 0.01 %.
+
+Every test prints its measured figures (``pytest -s``).
 """
 
 from __future__ import annotations
@@ -15,70 +25,16 @@ from poses import reachable_poses
 
 from delta4_env import description, kinematics
 from delta4_env.backends import analytic as an
+from delta4_env.backends import make_backend
 from delta4_env.backends.base import PlantConfig
 
-pybullet_backend = pytest.importorskip("delta4_env.backends.pybullet_backend")
+pytest.importorskip("delta4_env.backends.pybullet_backend")
+pytest.importorskip("mujoco")
 
 DESC = description.load()
+PLANT = PlantConfig(DESC)
 DT = 1e-3
-
-
-def workspace_poses(n: int, seed: int) -> np.ndarray:
-    """The home pose and reachable poses across the workspace, joints inside their limits."""
-    return reachable_poses(
-        DESC, n, seed, (-0.15, -0.15, -0.62, -0.6), (0.15, 0.15, -0.42, 0.6), include_home=True
-    )
-
-
-def pybullet_holding_torque(pb, q: np.ndarray, x: np.ndarray, g_ff: np.ndarray) -> np.ndarray:
-    """Steady torque that holds PyBullet at q: stiff joint PD plus gravity feed-forward.
-
-    At rest the applied torque is PyBullet's own G (whatever the feed-forward); the PD only
-    closes the gap, and q_ss - q = (G_pb - g_ff) / Kp stays below 1e-5 rad.
-    """
-    kp, kd = 300.0, 3.0  # N m/rad, N m s/rad: settles in ~0.1 s
-    pb.reset(q, np.zeros(4), x)
-    taus = []
-    for _ in range(400):
-        qq, dq = pb.joint_state()
-        tau = g_ff + kp * (q - qq) - kd * dq
-        pb.step(tau)
-        taus.append(tau)
-    qq, dq = pb.joint_state()
-    assert np.abs(dq).max() < 1e-4 and np.abs(qq - q).max() < 1e-4  # really at rest there
-    return np.mean(taus[-50:], axis=0)
-
-
-def test_static_holding_torques_agree_within_2_percent():
-    poses = workspace_poses(20, seed=11)
-    pb = pybullet_backend.PyBulletBackend(PlantConfig(DESC), DT, 1)
-    try:
-        worst = 0.0
-        for x in poses:
-            q = kinematics.inverse(DESC, x)
-            g = an.gravity_torque(DESC, q, x)
-            held = pybullet_holding_torque(pb, q, x, g)
-            worst = max(worst, float(np.abs(held - g).max() / np.abs(g).max()))
-    finally:
-        pb.close()
-    print(f"static holding torques: worst relative difference {worst:.2e} over the poses")
-    assert worst < 0.02  # measured: 1.5e-4 at worst
-
-
-def open_loop(backend, x0: np.ndarray, desc) -> tuple[np.ndarray, np.ndarray]:
-    """Joint response to gravity compensation at the start pose plus a small sinusoid, 0.5 s."""
-    q0 = kinematics.inverse(desc, x0)
-    g0 = an.gravity_torque(desc, q0, x0)
-    t = np.arange(500) * DT
-    taus = g0 + 0.05 * np.sin(2 * np.pi * 2.0 * t[:, None] + np.arange(4) * np.pi / 2)
-    backend.reset(q0, np.zeros(4), x0)
-    out = np.empty((len(t), 4))
-    for k, tau in enumerate(taus):
-        backend.step(tau)
-        out[k] = backend.joint_state()[0]
-    return q0, out
-
-
+ENGINES = ("pybullet", "mujoco")
 OPEN_LOOP_POSES = [
     np.asarray(DESC.home_pose, dtype=float),
     np.array([0.05, -0.08, -0.55, 0.3]),
@@ -86,46 +42,172 @@ OPEN_LOOP_POSES = [
 ]
 
 
-@pytest.mark.parametrize(
-    ("rod_scale", "solver_iterations", "pb_substeps", "tol"),
-    [
-        (1.0, 50, 1, 0.12),  # shipped rods, default PyBullet settings: measured 7-8 %
-        (0.1, 200, 2, 0.03),  # rods 10x lighter, a converged solver: measured 1.1-1.4 %
-    ],
-    ids=["shipped-rods", "light-rods"],
-)
-def test_open_loop_responses_agree(
-    rod_scale: float, solver_iterations: int, pb_substeps: int, tol: float
-):
-    """max |q_pybullet - q_analytic| over 0.5 s, relative to the largest excursion from q0."""
-    desc = DESC.with_changes(rod_mass=DESC.rod_mass * rod_scale)
-    plant = PlantConfig(desc)
-    pb = pybullet_backend.PyBulletBackend(
-        plant, DT, pb_substeps, solver_iterations=solver_iterations
+def holding_torque(be, q: np.ndarray, x: np.ndarray, g_ff: np.ndarray) -> np.ndarray:
+    """Steady torque that holds the engine at q: stiff joint PD plus gravity feed-forward.
+
+    At rest the applied torque is the engine's own G (whatever the feed-forward); the PD only
+    closes the gap, and q_ss - q = (G_engine - g_ff) / Kp stays below 1e-5 rad.
+    """
+    kp, kd = 300.0, 3.0  # N m/rad, N m s/rad: settles in ~0.1 s
+    be.reset(q, np.zeros(4), x)
+    taus = []
+    for _ in range(400):
+        qq, dq = be.joint_state()
+        tau = g_ff + kp * (q - qq) - kd * dq
+        be.step(tau)
+        taus.append(tau)
+    qq, dq = be.joint_state()
+    assert np.abs(dq).max() < 1e-4 and np.abs(qq - q).max() < 1e-4  # really at rest there
+    return np.mean(taus[-50:], axis=0)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_static_holding_torques_are_the_analytic_gravity(engine: str):
+    poses = reachable_poses(
+        DESC, 20, 11, (-0.15, -0.15, -0.62, -0.6), (0.15, 0.15, -0.42, 0.6), include_home=True
     )
+    be = make_backend(engine, PLANT, DT)
     try:
-        for x0 in OPEN_LOOP_POSES:
-            # the analytic side as exact as it gets (ROS2, 4 substeps): the gap is the model's
-            q0, q_an = open_loop(an.AnalyticBackend(plant, DT, 4, integrator="ros2"), x0, desc)
-            _, q_pb = open_loop(pb, x0, desc)
-            excursion = np.abs(q_an - q0).max()
-            assert excursion > np.radians(1.0)  # a real motion, not a static check
-            gap = np.abs(q_pb - q_an).max() / excursion
-            print(f"open loop (rod x{rod_scale:g}): gap {gap:.3f} of the excursion, tol {tol}")
-            assert gap < tol
-            assert pb.closure_error() < 1e-4
+        worst = 0.0
+        for x in poses:
+            q = kinematics.inverse(DESC, x)
+            g = an.gravity_torque(DESC, q, x)
+            held = holding_torque(be, q, x, g)
+            worst = max(worst, float(np.abs(held - g).max() / np.abs(g).max()))
     finally:
-        pb.close()
+        be.close()
+    print(f"\n{engine}: static holding torque vs analytic G, worst relative gap {worst:.2e}")
+    assert worst < {"pybullet": 1e-3, "mujoco": 1e-5}[engine]  # measured 1.7e-4, 3.9e-7
 
 
-def test_ssmc_tracking_on_the_circle_agrees_within_15_percent():
-    """SSMC on the full paper circle, disturbances off: PyBullet vs the analytic model."""
+def open_loop(be, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint response to the start pose's holding torque plus a small sinusoid, 0.5 s."""
+    q0 = kinematics.inverse(DESC, x0)
+    g0 = an.gravity_torque(DESC, q0, x0)
+    t = np.arange(500) * DT
+    taus = g0 + 0.05 * np.sin(2 * np.pi * 2.0 * t[:, None] + np.arange(4) * np.pi / 2)
+    be.reset(q0, np.zeros(4), x0)
+    out = np.empty((len(t), 4))
+    for k, tau in enumerate(taus):
+        be.step(tau)
+        out[k] = be.joint_state()[0]
+    return q0, out
+
+
+#: The models of the open-loop comparison: (backend, substeps, options).
+MODELS = {
+    "mujoco-rk4": ("mujoco", 4, {"integrator": "RK4"}),  # the converged reference
+    "analytic-ros2": ("analytic", 4, {"integrator": "ros2"}),
+    "pybullet-2x": ("pybullet", 2, {}),
+    "mujoco": ("mujoco", 1, {}),
+    "analytic": ("analytic", 1, {}),
+    "pybullet": ("pybullet", 1, {}),
+}
+
+
+@pytest.fixture(scope="module")
+def responses() -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    out = {}
+    for key, (name, substeps, options) in MODELS.items():
+        be = make_backend(name, PLANT, DT, substeps, **options)
+        try:
+            out[key] = [open_loop(be, x0) for x0 in OPEN_LOOP_POSES]
+            gap = be.closure_error()
+            assert gap is None or gap < 1e-5
+        finally:
+            be.close()
+    return out
+
+
+# (model, reference, tolerance in % of the excursion); measured at the three poses:
+OPEN_LOOP_CASES = [
+    ("analytic-ros2", "mujoco-rk4", 1e-3),  # 3.6e-5, 5.4e-5, 6.3e-5 %: the same model
+    ("pybullet-2x", "mujoco-rk4", 0.3),  # 0.135, 0.162, 0.203 %
+    ("mujoco", "mujoco-rk4", 0.5),  # 0.28, 0.35, 0.32 %: Euler at 1 ms
+    ("analytic", "mujoco", 0.02),  # 0.006, 0.007, 0.008 %: both Euler at 1 ms
+    ("pybullet", "mujoco", 0.8),  # 0.018, 0.14, 0.54 %: PyBullet's 50 iterations at 1 ms
+]
+
+
+@pytest.mark.parametrize(
+    ("model", "reference", "tol"),
+    OPEN_LOOP_CASES,
+    ids=[f"{m}-vs-{r}" for m, r, _ in OPEN_LOOP_CASES],
+)
+def test_open_loop_responses_agree(responses, model: str, reference: str, tol: float):
+    """max |q_model - q_reference| over 0.5 s, in % of the reference's largest excursion."""
+    gaps = []
+    for (q0, q_ref), (_, q_model) in zip(responses[reference], responses[model], strict=True):
+        excursion = np.abs(q_ref - q0).max()
+        assert excursion > np.radians(2.0)  # a real motion, not a static check
+        gaps.append(100.0 * np.abs(q_model - q_ref).max() / excursion)
+    print(f"\nopen loop {model} vs {reference}: " + ", ".join(f"{g:.2e} %" for g in gaps))
+    assert max(gaps) < tol
+
+
+def _energy(be) -> float:
+    if hasattr(be, "energy"):
+        return be.energy()
+    q, dq = be.joint_state()
+    return float(an.energy(DESC, q, dq, be.platform_pose()))
+
+
+def test_passive_fall_energy_per_backend():
+    """0.2 s of free fall from home at zero torque (~1.55 J of kinetic energy gained): the
+    converged integrators keep the energy; at 1 ms PyBullet and MuJoCo lose the same ~10 mJ
+    (semi-implicit Euler's own loss; Bullet's default link damping added 24 mJ more)."""
+    q0 = kinematics.inverse(DESC, OPEN_LOOP_POSES[0])
+    lost = {}
+    for key in ("mujoco-rk4", "analytic-ros2", "pybullet", "mujoco", "analytic"):
+        name, substeps, options = MODELS[key]
+        be = make_backend(name, PLANT, DT, substeps, **options)
+        try:
+            be.reset(q0, np.zeros(4), OPEN_LOOP_POSES[0])
+            e0 = _energy(be)
+            for _ in range(200):
+                be.step(np.zeros(4))
+            lost[key] = e0 - _energy(be)
+        finally:
+            be.close()
+    print(
+        "\npassive fall 0.2 s, energy lost (mJ): "
+        + ", ".join(f"{k} {v * 1e3:.3f}" for k, v in lost.items())
+    )
+    assert abs(lost["mujoco-rk4"]) < 1e-4 and abs(lost["analytic-ros2"]) < 1e-4
+    assert abs(lost["pybullet"] - lost["mujoco"]) < 1e-3  # measured 10.42 and 10.37 mJ
+    for key in ("pybullet", "mujoco", "analytic"):
+        assert 0.0 < lost[key] < 0.015
+
+
+def test_free_fall_past_the_old_stop_agrees():
+    """No backend has stops: 0.3 s of free fall takes every arm past 100 deg in all three."""
+    x0 = OPEN_LOOP_POSES[0]
+    q0 = kinematics.inverse(DESC, x0)
+    q = {}
+    for name in ("pybullet", "mujoco", "analytic"):
+        be = make_backend(name, PLANT, DT)
+        try:
+            be.reset(q0, np.zeros(4), x0)
+            for _ in range(300):
+                be.step(np.zeros(4))
+            q[name] = np.degrees(be.joint_state()[0])
+        finally:
+            be.close()
+    print(f"\nfree fall 0.3 s, q (deg): {q}")
+    for name, qq in q.items():
+        assert np.all(qq > 100.0), name
+        np.testing.assert_allclose(qq, q["mujoco"], atol=0.1, err_msg=name)  # measured 0.05
+
+
+def test_ssmc_tracking_on_the_circle_agrees_on_the_three_backends():
+    """SSMC on the full paper circle, disturbances off (measured: within 3.1e-6 relative;
+    the error is mostly the gravity sag G(q) / Kp, and the three G agree)."""
     import baselines
     from delta4_env.env import Delta4TrackEnv
     from delta4_env.evaluation import run_episode
 
     rmse = {}
-    for backend in ("pybullet", "analytic"):
+    for backend in ("pybullet", "mujoco", "analytic"):
         env = Delta4TrackEnv(backend=backend, disturbance="none")
         try:
             result = run_episode(env, baselines.make("ssmc", dt=env.dt), seed=0)
@@ -133,6 +215,7 @@ def test_ssmc_tracking_on_the_circle_agrees_within_15_percent():
             env.close()
         assert not result.terminated
         rmse[backend] = np.asarray(result.tracking_rmse_deg)
-    gap = np.abs(rmse["analytic"] - rmse["pybullet"]) / rmse["pybullet"]
-    print(f"SSMC tracking RMSE (deg) pybullet {rmse['pybullet']}, analytic {rmse['analytic']}")
-    assert gap.max() < 0.15
+    for backend, value in rmse.items():
+        gap = np.abs(value - rmse["mujoco"]) / rmse["mujoco"]
+        print(f"\nSSMC tracking RMSE (deg) {backend}: {value}, vs mujoco {gap.max():.2e}")
+        assert gap.max() < 1e-4
