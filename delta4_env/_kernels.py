@@ -12,8 +12,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from delta4_env import friction, observation
+from delta4_env._numba_cache import guard
 from delta4_env.friction import joint_loss_torque
 from delta4_env.observation import DQ0, E0, EPS0, Q0, Q_REF0, REF_SIZE, SIZE
+
+guard(__file__, friction.__file__, observation.__file__)  # compiled-in layout and friction law
 
 STATUS_NONFINITE = -1
 FLAG_CLIPPED = 1
@@ -236,4 +240,4 @@ def warm_up() -> None:
     bounds = np.stack((zobs - 1, zobs + 1))
     params = np.array([0.0, 0.0, 1.0, -1.0, 1.0])
     sense(z4, z4, z4, z4, z4, np.zeros(REF_SIZE), bounds, params, 0.0, z4)
-    joint_loss_torque(z4, z4, np.ones(18))
+    joint_loss_torque(z4, z4, np.ones(friction.SIZE))

@@ -167,7 +167,7 @@ EFFECTS = {
     # name: (plant changes, what must move and which way)
     "friction": ({"coulomb": (0.2,) * 4, "viscous": (0.05,) * 4}, "slower"),
     "ripple": ({"ripple_amplitude": (0.3,) * 4, "ripple_periods": 24}, "differs"),
-    "force": ({"external_force": ExternalForce((20.0, 0.0, 0.0))}, "+x"),
+    "force": ({"external_force": ExternalForce((5.0, 0.0, 0.0))}, "+x"),
     "payload": ({"description": DESC.with_changes(payload_mass=0.2)}, "sags"),
 }
 

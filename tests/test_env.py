@@ -382,9 +382,9 @@ def test_unknown_disturbance_preset_is_named():
 
 
 def test_unknown_backend_is_named():
-    with pytest.raises(ValueError, match="'mujoco'") as info:
-        Delta4TrackEnv(**SHORT, backend="mujoco")
-    assert "pybullet" in str(info.value)
+    with pytest.raises(ValueError, match="unknown backend 'gazebo'") as info:
+        Delta4TrackEnv(**SHORT, backend="gazebo")
+    assert "pybullet" in str(info.value) and "analytic" in str(info.value)
 
 
 def test_unknown_trajectory_is_named():

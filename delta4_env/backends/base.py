@@ -88,16 +88,31 @@ class PlantConfig:
     ripple_periods: int = 0  # torque-ripple (cogging) periods per motor revolution
     ripple_phase: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # rad
     external_force: ExternalForce = ExternalForce()
+    # Stribeck: static friction = coulomb + breakaway, the excess decaying over this velocity
+    breakaway: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # N*m
+    breakaway_velocity: float = 0.01  # rad/s
+
+    def __post_init__(self) -> None:
+        for name in ("stribeck_velocity", "breakaway_velocity"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"plant {name} must be > 0 rad/s, got {value!r}")
 
     @property
     def has_friction(self) -> bool:
         """True when the plant adds any joint torque of its own (friction or ripple)."""
-        return any(self.coulomb) or any(self.viscous) or any(self.ripple_amplitude)
+        return (
+            any(self.coulomb)
+            or any(self.viscous)
+            or any(self.ripple_amplitude)
+            or any(self.breakaway)
+        )
 
     @functools.cached_property
     def loss_parameters(self) -> np.ndarray:
         """The friction law's parameters packed for :func:`delta4_env.friction.joint_loss_torque`
-        (coulomb 4, viscous 4, v_s, ripple amplitude 4, ripple periods, ripple phase 4)."""
+        (coulomb 4, viscous 4, v_s, ripple amplitude 4, ripple periods, ripple phase 4,
+        breakaway 4, breakaway velocity)."""
         return np.concatenate(
             [
                 self.coulomb,
@@ -106,6 +121,8 @@ class PlantConfig:
                 self.ripple_amplitude,
                 [float(self.ripple_periods)],
                 self.ripple_phase,
+                self.breakaway,
+                [self.breakaway_velocity],
             ]
         ).astype(np.float64)
 

@@ -15,9 +15,12 @@ import numba
 import numpy as np
 
 from delta4_env import friction
+from delta4_env._numba_cache import guard
 from delta4_env.backends.analytic.model import FK_MAX_ITER, FK_TOL, GRAVITY, lumped_model
 from delta4_env.backends.base import PlantConfig
 from delta4_env.friction import joint_loss
+
+guard(__file__, friction.__file__)  # the inlined friction law and its parameter count
 
 # Layout of a parameter row: the friction law's block first, then geometry and masses.
 _P_LOSS = 0

@@ -10,13 +10,16 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from delta4_env import kinematics
+from delta4_env import friction, kinematics
+from delta4_env._numba_cache import guard
 from delta4_env.backends.base import Backend, Episode, PlantConfig
 from delta4_env.backends.mujoco._gap import closure_gap_qpos
 from delta4_env.backends.mujoco.mjcf import model_xml
 from delta4_env.backends.urdf import ROD_SIDES
 from delta4_env.errors import BackendError, PhysicsError
 from delta4_env.friction import joint_loss
+
+guard(__file__, friction.__file__)  # joint_loss is compiled into this module's kernel
 
 log = logging.getLogger(__name__)
 
