@@ -5,7 +5,9 @@ A :class:`Disturbances` set is split where it acts:
 - the *plant* (friction, payload, link mass/length errors, an external platform force) becomes
   the backend's :class:`~delta4_env.backends.base.PlantConfig` (:func:`make_plant`);
 - the *sensors* (encoder quantization, angle and velocity noise) act on what the env observes;
-- the *actuators* (a fault ``J:SCALE@T``) act on the commanded torque.
+- the *actuators* (a fault ``J:SCALE@T``; the drive chain: per-drive gain and offset of the
+  analog command, the drive's torque response time, the loop's transport delay) act on the
+  commanded torque (:mod:`delta4_env.actuators`).
 
 Presets: ``none``, ``paper-rig`` (the default: the paper's rig, calibrated once, see the README)
 and one preset per single effect (``friction``, ``ripple``, ``encoder``, ``noise``,
@@ -79,6 +81,22 @@ class Disturbances:
     link_length_error: float = 0.0  # relative error of L1 and L2 (plant vs nominal)
     external_force: ExternalForce = ExternalForce()
     fault: ActuatorFault | None = None
+    breakaway: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m, Stribeck excess of static over Coulomb
+    breakaway_velocity: float = 0.01  # rad/s
+    drive_gain: FOUR = (1.0, 1.0, 1.0, 1.0)  # delivered / commanded torque, per drive
+    drive_offset: FOUR = (0.0, 0.0, 0.0, 0.0)  # N*m delivered at a zero command, per drive
+    drive_lag: float = 0.0  # s, first-order time constant of the drive's torque response
+    loop_delay: float = 0.0  # s, from the encoder sample to the torque it produces
+
+    @property
+    def has_drive_chain(self) -> bool:
+        """True when the drive chain differs from an ideal, instantaneous actuator."""
+        return (
+            any(g != 1.0 for g in self.drive_gain)
+            or any(self.drive_offset)
+            or self.drive_lag > 0
+            or self.loop_delay > 0
+        )
 
     def with_fault(self, fault: ActuatorFault | str | None) -> Disturbances:
         if isinstance(fault, str):
@@ -164,6 +182,8 @@ def make_plant(nominal: RobotDescription, dist: Disturbances | str = DEFAULT_PRE
         ripple_periods=dist.ripple_periods,
         ripple_phase=dist.ripple_phase or (0.0, 0.0, 0.0, 0.0),
         external_force=dist.external_force,
+        breakaway=dist.breakaway,
+        breakaway_velocity=dist.breakaway_velocity,
     )
 
 

@@ -39,6 +39,8 @@ from delta4_env._kernels import (
     sense,
     warm_up,
 )
+from delta4_env.actuators import DriveChain
+from delta4_env.actuators import warm_up as warm_up_drive
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
 from delta4_env.description import RobotDescription
 from delta4_env.errors import BackendError, PhysicsError
@@ -118,6 +120,9 @@ class Delta4Env(gym.Env):
             render_mode=render_mode,
             **(backend_options or {}),
         )
+        self._drive = DriveChain(self.disturbances, self.dt)
+        if self._drive.active:
+            warm_up_drive()
         self._sensors = dist_mod.SensorModel(self.description, self.disturbances)
         if not self.backend.simulated:  # a real robot measures itself: no simulated sensors
             self._sensors = dist_mod.SensorModel.none()
@@ -192,6 +197,7 @@ class Delta4Env(gym.Env):
         self._k = 0
         self._t = 0.0
         self._ended = False
+        self._drive.reset()
         q, dq = self.backend.joint_state()
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, _, _, _, self._q_meas, self._dq_meas, _, _ = sense(
@@ -241,6 +247,8 @@ class Delta4Env(gym.Env):
         if status == STATUS_NONFINITE:
             raise ValueError(f"action must be finite, got {a.tolist()}")
         backend = self.backend
+        if self._drive.active:  # delay, analog gain/offset, torque lag (delta4_env.actuators)
+            tau = self._drive(tau)
         try:
             backend.step(tau)
         except (PhysicsError, BackendError) as exc:  # a diverged model or a stopped robot
