@@ -1,0 +1,157 @@
+"""A simulated rig from its physical error sources: :class:`RigModel`.
+
+A rig model is a value for every parameter of :data:`delta4_env.rig.parameters.PARAMETERS` and
+a set of groups that are switched on; a group that is off takes its ideal value (masses: the
+robot description's; mapping: the description's; timing: none; encoder: exact angles and
+velocities; friction, ripple: none; tolerance: exact drives). It becomes what every backend
+takes: a robot description (masses, tool, command mapping) and a
+:class:`~delta4_env.disturbances.Disturbances` set (friction, ripple, encoder, drive chain), so
+the same rig runs on PyBullet, MuJoCo and the analytic model alike.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from delta4_env.description import RobotDescription
+from delta4_env.disturbances import Disturbances
+from delta4_env.errors import Delta4Error
+from delta4_env.rig.parameters import BY_NAME, GROUPS, PARAMETERS, Group
+
+Value = float | tuple[float, float, float, float]
+RIPPLE_PERIODS = 24  # per motor revolution (README, "Disturbance model")
+
+
+class RigError(Delta4Error, ValueError):
+    """A rig parameter is unknown, out of its range, or a rig file is malformed."""
+
+
+def _check(name: str, value: Any) -> Value:
+    p = BY_NAME.get(name)
+    if p is None:
+        raise RigError(f"unknown rig parameter {name!r}; valid: {', '.join(BY_NAME)}")
+    items = list(value) if isinstance(value, list | tuple) else [value]
+    if p.per_joint and len(items) == 1:
+        items = items * 4
+    if len(items) != (4 if p.per_joint else 1):
+        raise RigError(f"rig parameter {name} takes {'4 values' if p.per_joint else 'one value'}")
+    out = []
+    for v in items:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise RigError(f"rig parameter {name} must be finite numbers, got {value!r}")
+        if not (p.low <= v <= p.high):
+            raise RigError(f"rig parameter {name} = {v:g} {p.unit} outside [{p.low:g}, {p.high:g}]")
+        out.append(float(v))
+    return tuple(out) if p.per_joint else out[0]  # type: ignore[return-value]
+
+
+@dataclasses.dataclass(frozen=True)
+class RigModel:
+    """Values of the rig parameters and the groups switched on (all by default)."""
+
+    values: Mapping[str, Value] = dataclasses.field(default_factory=dict)
+    groups: frozenset[Group] = frozenset(GROUPS)
+
+    def __post_init__(self) -> None:
+        unknown = set(self.groups) - set(GROUPS)
+        if unknown:
+            raise RigError(f"unknown rig group(s) {sorted(unknown)}; valid: {', '.join(GROUPS)}")
+        full = {p.name: _check(p.name, p.value) for p in PARAMETERS}
+        full.update({k: _check(k, v) for k, v in dict(self.values).items()})
+        object.__setattr__(self, "values", full)
+        object.__setattr__(self, "groups", frozenset(self.groups))
+
+    def with_values(self, **values: Value) -> RigModel:
+        return RigModel({**self.values, **values}, self.groups)
+
+    def only(self, groups: Iterable[Group]) -> RigModel:
+        """The same values with just ``groups`` switched on."""
+        return RigModel(self.values, frozenset(groups))
+
+    def _on(self, group: Group) -> bool:
+        return group in self.groups
+
+    def value(self, name: str) -> Value:
+        return self.values[name]
+
+    # ---- what the backends take ---------------------------------------------------------------
+    def description(self, base: RobotDescription) -> RobotDescription:
+        """``base`` with the rig's masses, tool and command mapping (where switched on)."""
+        changes: dict[str, float] = {}
+        if self._on("masses"):
+            v = self.values
+            changes.update(
+                upper_arm_mass=v["upper_arm_mass"],
+                rod_mass=v["rod_mass"],
+                platform_half_mass=v["platform_half_mass"],
+                payload_mass=base.payload_mass + v["tool_mass"],
+            )
+        if self._on("mapping"):
+            changes["command_full_scale_torque"] = self.values["torque_at_full_scale"]
+        return base.with_changes(**changes) if changes else base
+
+    def newton_metres_per_volt(self, base: RobotDescription) -> float:
+        d = self.description(base)
+        return d.command_full_scale_torque / d.command_full_scale_volts
+
+    def disturbances(self, base: RobotDescription) -> Disturbances:
+        """The friction, ripple, encoder and drive-chain part of the rig."""
+        v = self.values
+        kw: dict[str, Any] = {}
+        if self._on("friction"):
+            kw.update(coulomb=v["coulomb"], viscous=v["viscous"], breakaway=v["breakaway"])
+        if self._on("ripple") and any(v["ripple_amplitude"]):
+            kw.update(
+                ripple_amplitude=v["ripple_amplitude"],
+                ripple_periods=RIPPLE_PERIODS,
+                ripple_phase=None,  # each motor's phase is unknown: drawn from the episode seed
+            )
+        if self._on("encoder"):
+            kw.update(
+                quantize_encoder=True,
+                encoder_counts_per_rev=round(v["encoder_counts_per_rev"]),
+                velocity_from_difference=True,  # the MCU differentiates counts over one period
+            )
+        if self._on("timing"):
+            kw.update(loop_delay=v["loop_delay"], drive_lag=v["drive_lag"])
+        if self._on("tolerance"):
+            per_volt = self.newton_metres_per_volt(base)
+            kw.update(
+                drive_gain=v["drive_gain"],
+                drive_offset=tuple(o * per_volt for o in v["drive_offset_volts"]),
+            )
+        return Disturbances(**kw)
+
+    # ---- files -----------------------------------------------------------------------------------
+    def to_toml(self) -> str:
+        """``[rig]`` values and the groups switched on, as a preset file."""
+        lines = ["[rig]", f"groups = {sorted(self.groups)!r}".replace("'", '"')]
+        for p in PARAMETERS:
+            val = self.values[p.name]
+            text = "[" + ", ".join(f"{x:.6g}" for x in val) + "]" if p.per_joint else f"{val:.6g}"
+            lines.append(f"{p.name} = {text}  # {p.unit}")
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> RigModel:
+        """A rig from a preset file (its ``[rig]`` table); errors name the file and the field."""
+        try:
+            doc = tomllib.loads(Path(path).read_text())
+        except OSError as exc:
+            raise RigError(f"cannot read rig file {path}: {exc.strerror or exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise RigError(f"malformed rig file {path}: {exc}") from None
+        table = doc.get("rig")
+        if not isinstance(table, dict):
+            raise RigError(f"rig file {path}: missing table [rig]")
+        table = dict(table)
+        groups = table.pop("groups", list(GROUPS))
+        try:
+            return cls(table, frozenset(groups))
+        except RigError as exc:
+            raise RigError(f"rig file {path}: {exc}") from None

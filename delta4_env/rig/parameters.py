@@ -1,0 +1,236 @@
+"""The rig's physical error sources: each a parameter with a value, a plausible range and where
+the range comes from.
+
+The paper gives the rig's structure (aluminium upper arms on four Mitsubishi HG-KN43 servos
+driven in torque mode by MR-JE-40A drives, carbon rods, a plastic platform, an STM32F407 MCU
+that computes the laws at 1 kHz and outputs an analog torque command) but none of its masses,
+frictions, tolerances or timing. Each unknown is a :class:`RigParameter` here: what a fit may
+move, within which range, and why that range. Nothing else in delta4 holds a rig number that is
+not in this table or in the robot description it starts from.
+
+Groups (each one a switch of :class:`delta4_env.rig.model.RigModel`): ``masses``, ``mapping``,
+``timing``, ``encoder``, ``friction``, ``ripple``, ``tolerance``.
+
+Sources named in the table:
+
+- [paper]: doi 10.54644/jte.78A.2023.1322, section 2 and Fig. 1 (materials, drives, MCU).
+- [MR-JE-A]: Mitsubishi MR-JE-_A servo amplifier instruction manual: analog torque command
+  TC, +-8 V at the maximum torque by default (parameter PC13 scales it, 0-100 % of maximum);
+  encoder output pulses 4000 pulses/rev by default (PA15), read x4 by the MCU's timers;
+  speed-loop frequency response 2.5 kHz class (catalogue).
+- [HG-KN43]: motor datasheet: rated 1.3 N m, maximum 3.8 N m, rotor inertia 0.37e-4 kg m^2,
+  17-bit encoder.
+- [F407]: STM32F407 datasheet: 12-bit DAC; timers in encoder mode.
+- [servo]: typical catalogue figures of 400 W AC servo motors with drives: cogging and torque
+  ripple of 1-5 % of the rated torque, friction torque of a few % of rated.
+- [geometry]: an estimate from the robot's dimensions (robot.toml) and materials: an
+  aluminium bar of 0.30 m with its hub (density 2700 kg/m^3, 10-25 mm section), a carbon tube
+  of 0.55 m with two ball-joint ends, a 3D-printed plastic platform half.
+- [analog]: a DAC + op-amp level shifter + the drive's differential input: 1 % resistor
+  tolerances and op-amp offsets of a few mV, adding up to about +-3 % gain and +-30 mV.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+Group = Literal["masses", "mapping", "timing", "encoder", "friction", "ripple", "tolerance"]
+GROUPS: tuple[Group, ...] = (
+    "masses",
+    "mapping",
+    "timing",
+    "encoder",
+    "friction",
+    "ripple",
+    "tolerance",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RigParameter:
+    """One physical unknown: nominal ``value``, the range [``low``, ``high``] a fit may search,
+    its unit, whether it has one value per joint, and the source of the range."""
+
+    name: str
+    group: Group
+    value: float
+    low: float
+    high: float
+    unit: str
+    source: str
+    per_joint: bool = False
+    log_scale: bool = False  # search the range on a log scale (it spans decades)
+
+    def __post_init__(self) -> None:
+        if not (self.low <= self.value <= self.high):
+            raise ValueError(
+                f"rig parameter {self.name}: {self.value} outside [{self.low}, {self.high}]"
+            )
+        if self.log_scale and self.low <= 0:
+            raise ValueError(f"rig parameter {self.name}: a log-scale range must be > 0")
+
+
+#: The table. Values: the shipped robot description's (masses), the manual's default (mapping,
+#: encoder), a mid-range guess (friction) or the ideal (timing, ripple, tolerance: no error).
+PARAMETERS: tuple[RigParameter, ...] = (
+    # ---- masses and inertias [paper: materials; geometry: sizes] -------------------------------
+    RigParameter(
+        "upper_arm_mass",
+        "masses",
+        0.25,
+        0.12,
+        0.45,
+        "kg",
+        "[geometry] 0.30 m aluminium bar, hollow 20 mm to solid 25 mm, with its hub",
+    ),
+    RigParameter(
+        "rod_mass",
+        "masses",
+        0.030,
+        0.015,
+        0.060,
+        "kg",
+        "[geometry] 0.55 m carbon tube of 6-10 mm with two ball-joint ends",
+    ),
+    RigParameter(
+        "platform_half_mass",
+        "masses",
+        0.08,
+        0.04,
+        0.20,
+        "kg",
+        "[paper] plastic platform; [geometry] a printed half of 80 mm radius",
+    ),
+    RigParameter(
+        "tool_mass",
+        "masses",
+        0.0,
+        0.0,
+        0.10,
+        "kg",
+        "[paper] names no tool; up to a small gripper or pen holder at the platform centre",
+    ),
+    # ---- the drive's command mapping [MR-JE-A PC13] ----------------------------------------------
+    RigParameter(
+        "torque_at_full_scale",
+        "mapping",
+        3.8,
+        1.3,
+        3.8,
+        "N m at 8 V",
+        "[MR-JE-A] +-8 V = maximum torque (3.8 N m [HG-KN43]) by default; PC13 can scale it "
+        "down, e.g. to the rated 1.3 N m",
+    ),
+    # ---- loop timing [paper: 1 kHz MCU loop; F407; MR-JE-A] -------------------------------------
+    RigParameter(
+        "loop_delay",
+        "timing",
+        0.0,
+        0.0,
+        1.0e-3,
+        "s",
+        "[F407] computation + DAC well inside one 1 ms period; [MR-JE-A] the drive samples its "
+        "analog input: from the encoder sample to the new torque, 0-1 period",
+    ),
+    RigParameter(
+        "drive_lag",
+        "timing",
+        0.0,
+        0.0,
+        2.0e-3,
+        "s",
+        "[MR-JE-A] current loop much faster than the 2.5 kHz speed loop (< 0.1 ms); the "
+        "analog input filter and torque command filter can add up to ~2 ms",
+    ),
+    # ---- encoder pulse output and the MCU's velocity estimate [MR-JE-A PA15; F407] -------------
+    RigParameter(
+        "encoder_counts_per_rev",
+        "encoder",
+        16000.0,
+        4000.0,
+        65536.0,
+        "counts/rev",
+        "[MR-JE-A] PA15 default 4000 pulses/rev, x4 decoding in a timer = 16000; the range "
+        "covers x1 decoding to a 16-bit setting",
+        log_scale=True,
+    ),
+    # ---- joint friction [servo; HG-KN43 bearings, the arm's bearings and ball joints] ---------
+    RigParameter(
+        "coulomb",
+        "friction",
+        0.05,
+        0.005,
+        0.15,
+        "N m",
+        "[servo] a few % of the rated 1.3 N m per motor, plus the arm's bearings",
+        per_joint=True,
+        log_scale=True,
+    ),
+    RigParameter(
+        "viscous",
+        "friction",
+        0.01,
+        1e-4,
+        0.03,
+        "N m s/rad",
+        "[servo] motor and bearings, 1e-4 to a few 1e-2",
+        per_joint=True,
+        log_scale=True,
+    ),
+    RigParameter(
+        "breakaway",
+        "friction",
+        0.0,
+        0.0,
+        0.08,
+        "N m",
+        "[servo] Stribeck excess of static over Coulomb friction, up to about the Coulomb level",
+        per_joint=True,
+    ),
+    # ---- torque ripple [servo: cogging + current-loop ripple] ----------------------------------
+    RigParameter(
+        "ripple_amplitude",
+        "ripple",
+        0.0,
+        0.0,
+        0.065,
+        "N m",
+        "[servo] cogging and torque ripple up to 5 % of the rated 1.3 N m "
+        "(24 periods per motor revolution, phases unknown: drawn per episode)",
+        per_joint=True,
+    ),
+    # ---- per-drive tolerance of the analog chain [analog; MR-JE-A VC offset] -------------------
+    RigParameter(
+        "drive_gain",
+        "tolerance",
+        1.0,
+        0.97,
+        1.03,
+        "",
+        "[analog] +-3 % from resistor tolerances and the drive's input gain",
+        per_joint=True,
+    ),
+    RigParameter(
+        "drive_offset_volts",
+        "tolerance",
+        0.0,
+        -0.03,
+        0.03,
+        "V",
+        "[analog] +-30 mV of op-amp and input offset, uncompensated (the drive's offset "
+        "adjustment left at zero); in N m: times the mapping's N m per volt",
+        per_joint=True,
+    ),
+)
+
+BY_NAME: dict[str, RigParameter] = {p.name: p for p in PARAMETERS}
+
+#: Sources considered and left out, with the reason (README, "The rig model").
+NOT_MODELLED: dict[str, str] = {
+    "ball-joint play": "a play of 0.05 mm at a rod end moves the joint by at most "
+    "0.05 mm / L1 = 1.7e-4 rad = 0.01 deg, an order below the paper's 0.14-0.23 deg RMSE",
+    "rod compliance": "a 0.55 m carbon tube of 8 mm under the platform's ~5 N load stretches "
+    "by ~1e-4 mm (E = 100 GPa): negligible at the joints",
+    "DAC quantization": "12 bits over the +-8 V range: 3.9 mV steps, below the drive offsets",
+}

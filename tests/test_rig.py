@@ -1,0 +1,60 @@
+"""The rig model (delta4_env/rig): every parameter sourced and in range; switches; files."""
+
+from __future__ import annotations
+
+import pytest
+
+from delta4_env.description import load
+from delta4_env.rig import GROUPS, PARAMETERS, RigError, RigModel
+
+DESC = load()
+
+
+def test_every_parameter_has_a_range_a_unit_group_and_a_source():
+    assert {p.group for p in PARAMETERS} == set(GROUPS)
+    for p in PARAMETERS:
+        assert p.low <= p.value <= p.high and p.low < p.high, p.name
+        assert p.source.startswith("[") and len(p.source) > 20, p.name
+
+
+def test_groups_switch_their_sources_off():
+    rig = RigModel({"coulomb": 0.1, "loop_delay": 5e-4, "tool_mass": 0.05})
+    on = rig.disturbances(DESC)
+    assert on.coulomb == (0.1,) * 4 and on.loop_delay == 5e-4
+    assert rig.description(DESC).payload_mass == pytest.approx(DESC.payload_mass + 0.05)
+    off = rig.only(["encoder"])
+    assert off.disturbances(DESC).coulomb == (0.0,) * 4 and off.disturbances(DESC).loop_delay == 0
+    assert off.description(DESC) is DESC
+    assert off.disturbances(DESC).quantize_encoder
+
+
+def test_the_offset_is_given_in_volts_and_applied_in_newton_metres():
+    rig = RigModel({"drive_offset_volts": (0.02, 0, 0, -0.01), "torque_at_full_scale": 1.3})
+    offset = rig.disturbances(DESC).drive_offset
+    assert offset == pytest.approx((0.02 * 1.3 / 8, 0.0, 0.0, -0.01 * 1.3 / 8))
+
+
+@pytest.mark.parametrize(
+    ("values", "match"),
+    [
+        ({"coulomb": 1.0}, "outside"),
+        ({"nosuch": 1.0}, "unknown rig parameter"),
+        ({"rod_mass": (0.02, 0.03)}, "one value"),
+        ({"drive_gain": float("nan")}, "finite"),
+    ],
+)
+def test_bad_values_are_refused(values, match):
+    with pytest.raises(RigError, match=match):
+        RigModel(values)
+
+
+def test_a_rig_file_round_trips_and_errors_name_the_file(tmp_path):
+    rig = RigModel({"coulomb": (0.02, 0.03, 0.04, 0.05), "ripple_amplitude": 0.01})
+    path = tmp_path / "preset.toml"
+    path.write_text(rig.to_toml())
+    back = RigModel.from_toml(path)
+    assert back == rig  # 6 significant digits are enough for these values
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[rig]\ncoulomb = 9.0\n")
+    with pytest.raises(RigError, match=f"{bad}.*coulomb"):
+        RigModel.from_toml(bad)
