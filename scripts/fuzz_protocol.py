@@ -13,9 +13,15 @@ to :class:`delta4_env.hardware.protocol.Parser` in random chunk sizes, then chec
   the missing ones: the damaged frame is then completed (intact, so not corrupt) and costs the
   next frame its SYNC byte. Such losses are counted apart; any other loss fails the run.
 
+With ``--mcu python|c|thumb`` the same kind of stream (host -> MCU messages valid, everything
+else garbage to the MCU) goes through an MCU's own receiver, in random chunks: the MCU must
+answer exactly the frames the reference parser accepted (one reply each, echoing their SEQ, in
+order), count the same bad frames, and never crash.
+
 Exit status 0 when all hold. ``--json`` prints the figures as JSON.
 
     python scripts/fuzz_protocol.py --bytes 1000000 --seed 1
+    python scripts/fuzz_protocol.py --bytes 1000000 --mcu thumb --json
 """
 
 from __future__ import annotations
@@ -30,8 +36,8 @@ import time
 from delta4_env.hardware import protocol as proto
 
 
-def random_message(rng: random.Random, seq: int) -> bytes:
-    t = rng.choice(sorted(proto.LAYOUT))
+def random_message(rng: random.Random, seq: int, types: list[int] | None = None) -> bytes:
+    t = rng.choice(types or sorted(proto.LAYOUT))
     values: dict[str, object] = {}
     for f in proto.LAYOUT[t].fields:
         items = []
@@ -77,8 +83,8 @@ def damaged(rng: random.Random, frame: bytes) -> bytes:
     return bytes(b)
 
 
-def run(total: int, seed: int) -> dict[str, object]:
-    rng = random.Random(seed)
+def build(rng: random.Random, total: int, types: list[int] | None = None):
+    """(pieces, indices of the valid frames, damaged index -> original, garbage runs)."""
     pieces: list[bytes] = []
     valid: list[int] = []  # piece indices of the valid frames
     originals: dict[int, bytes] = {}  # piece index of a damaged frame -> the frame before damage
@@ -87,18 +93,24 @@ def run(total: int, seed: int) -> dict[str, object]:
         r = rng.random()
         if r < 0.45:
             seq += 1
-            piece = random_message(rng, seq)
+            piece = random_message(rng, seq, types)
             valid.append(len(pieces))
         elif r < 0.75:
             piece = garbage(rng)
             n_garbage += 1
         else:
             seq += 1
-            original = random_message(rng, seq)
+            original = random_message(rng, seq, types)
             originals[len(pieces)] = original
             piece = damaged(rng, original)
         pieces.append(piece)
         size += len(piece)
+    return pieces, valid, originals, n_garbage
+
+
+def run(total: int, seed: int) -> dict[str, object]:
+    rng = random.Random(seed)
+    pieces, valid, originals, n_garbage = build(rng, total)
     stream = b"".join(pieces)
 
     parser = proto.Parser()
@@ -163,19 +175,88 @@ def run(total: int, seed: int) -> dict[str, object]:
     }
 
 
+def run_mcu(kind: str, total: int, seed: int) -> dict[str, object]:
+    """The stream through an MCU's receiver (python, c or thumb); see the module doc."""
+    from delta4_env import description
+    from delta4_env.hardware.mcu import McuConfig
+    from delta4_env.hardware.mcu_select import make_mcu
+
+    rng = random.Random(seed)
+    host_types = [int(t) for t in proto.LAYOUT if t < 0x80]
+    pieces, valid, originals, n_garbage = build(rng, total, host_types)
+    stream = b"".join(pieces)
+    reference = proto.mcu_parser()
+    expected = reference.feed_raw(stream)
+    valid_set = {pieces[i] for i in valid}
+    encoded_damaged = set(originals.values())
+    mcu = make_mcu(kind, McuConfig.from_description(description.load()))
+    replies = proto.host_parser()
+    got: list[proto.Message] = []
+    crashes = 0
+    t0 = time.perf_counter()
+    pos = 0
+    now_us = 0
+    while pos < len(stream):
+        step = rng.choice((1, 2, 7, 26, 64, 333, 4096))
+        now_us += 37
+        try:
+            got += replies.feed(mcu.receive(stream[pos : pos + step], now_us))
+        except Exception:  # any exception is a crash of the MCU's receiver
+            crashes += 1
+        pos += step
+    elapsed = time.perf_counter() - t0
+    status = mcu.status()
+    mcu.close()
+    want = [(f.seq, f.type == proto.MsgType.HELLO) for f in expected]
+    have = [(m.echo_seq, m.type == proto.MsgType.HELLO_ACK) for m in got]
+    mismatched = sum(a != b for a, b in zip(want, have, strict=False)) + abs(len(want) - len(have))
+    return {
+        "mcu": kind,
+        "bytes": len(stream),
+        "seed": seed,
+        "valid_frames": len(valid),
+        "garbage_runs": n_garbage,
+        "reference_accepted": len(expected),
+        "valid_recovered": sum(1 for f in expected if f.raw in valid_set),
+        # accepted frames byte-identical to nothing a sender encoded (a damaged frame completed
+        # by the next bytes is an intact copy of its original: not corrupt, see above)
+        "accepted_corrupt": sum(
+            1 for f in expected if f.raw not in valid_set and f.raw not in encoded_damaged
+        ),
+        "mcu_frames_rx": status.frames_rx,
+        "mcu_replies": len(got),
+        "replies_not_matching_reference": mismatched,
+        "mcu_bad_frames": status.rx_bad_frames,
+        "reference_bad_frames": reference.stats.bad_frames,
+        "crashes": crashes,
+        "parse_seconds": round(elapsed, 3),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bytes", type=int, default=1_000_000, help="stream length (default 1e6)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--mcu", choices=("python", "c", "thumb"), help="fuzz an MCU's receiver")
     args = ap.parse_args(argv)
-    res = run(args.bytes, args.seed)
-    ok = (
-        res["crashes"] == 0
-        and res["accepted_corrupt"] == 0
-        and res["valid_lost_unexplained"] == 0
-        and res["recovered_in_order"]
-    )
+    if args.mcu:
+        res = run_mcu(args.mcu, args.bytes, args.seed)
+        ok = (
+            res["crashes"] == 0
+            and res["accepted_corrupt"] == 0
+            and res["replies_not_matching_reference"] == 0
+            and res["mcu_frames_rx"] == res["reference_accepted"]
+            and res["mcu_bad_frames"] == res["reference_bad_frames"]
+        )
+    else:
+        res = run(args.bytes, args.seed)
+        ok = (
+            res["crashes"] == 0
+            and res["accepted_corrupt"] == 0
+            and res["valid_lost_unexplained"] == 0
+            and res["recovered_in_order"]
+        )
     res["ok"] = ok
     if args.json:
         print(json.dumps(res))

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mcu_bench import KINDS, have_firmware_tools
 
 from delta4_env.hardware import protocol as proto
 
@@ -119,6 +120,19 @@ def test_schema_hash_covers_layout() -> None:
             assert f"{f.name}:{f.fmt}" in text
 
 
+def test_schema_hash_changes_with_any_layout_or_code(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The hash is not a constant: a field, a type or the version changes it."""
+    before = proto.schema_hash()
+    torque = proto.LAYOUT[proto.MsgType.TORQUE]
+    wider = proto.MessageSpec(proto.MsgType.TORQUE, (proto.Field("tau", "f", 5),))
+    monkeypatch.setitem(proto.LAYOUT, proto.MsgType.TORQUE, wider)
+    assert proto.schema_hash() != before
+    monkeypatch.setitem(proto.LAYOUT, proto.MsgType.TORQUE, torque)
+    assert proto.schema_hash() == before
+    monkeypatch.setattr(proto, "PROTOCOL_VERSION", proto.PROTOCOL_VERSION + 1)
+    assert proto.schema_hash() != before
+
+
 def test_spec_document_matches_code() -> None:
     doc = DOC.read_text()
     assert f"0x{proto.SCHEMA_HASH:08X}" in doc, "docs/protocol.md states a stale schema hash"
@@ -134,7 +148,7 @@ def test_spec_document_test_vectors() -> None:
     doc = " ".join(DOC.read_text().split())
     frames = [
         proto.encode(
-            proto.MsgType.HELLO, 1, version=1, schema_hash=proto.SCHEMA_HASH, control_period_us=1000
+            proto.MsgType.HELLO, 1, version=proto.PROTOCOL_VERSION, schema_hash=proto.SCHEMA_HASH, control_period_us=1000
         ),
         proto.encode(proto.MsgType.ENABLE, 2),
         proto.encode(proto.MsgType.TORQUE, 3, tau=[1.0, -0.5, 0.0, 2.0]),
@@ -256,13 +270,32 @@ def test_parser_buffer_stays_bounded() -> None:
     assert len(parser._buf) <= proto.OVERHEAD + proto.MAX_PAYLOAD
 
 
-def test_fuzz_script_smoke() -> None:
-    """scripts/fuzz_protocol.py on 200 kB (the full run is >= 1e6 bytes, see the script)."""
+def _fuzz_module():
     path = Path(__file__).resolve().parents[1] / "scripts" / "fuzz_protocol.py"
     spec = importlib.util.spec_from_file_location("fuzz_protocol", path)
     fuzz = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(fuzz)
-    res = fuzz.run(200_000, seed=7)
+    return fuzz
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_fuzz_each_mcu_one_megabyte(kind: str) -> None:
+    """scripts/fuzz_protocol.py --mcu KIND --bytes 1000000: the MCU's own receiver answers
+    exactly the frames the reference parser accepted, counts the same bad frames, no crash."""
+    if kind != "python" and have_firmware_tools():
+        pytest.skip(have_firmware_tools())
+    res = _fuzz_module().run_mcu(kind, 1_000_000, seed=11)
+    print({k: v for k, v in res.items() if k != "seed"})
+    assert res["bytes"] >= 1_000_000 and res["crashes"] == 0 and res["accepted_corrupt"] == 0
+    assert res["replies_not_matching_reference"] == 0
+    assert res["mcu_frames_rx"] == res["reference_accepted"] == res["mcu_replies"]
+    assert res["mcu_bad_frames"] == res["reference_bad_frames"] > 10_000
+    assert res["valid_recovered"] >= res["valid_frames"] - 10 > 15_000
+
+
+def test_fuzz_script_smoke() -> None:
+    """scripts/fuzz_protocol.py on 200 kB (the full run is >= 1e6 bytes, see the script)."""
+    res = _fuzz_module().run(200_000, seed=7)
     assert res["crashes"] == 0 and res["accepted_corrupt"] == 0
     assert res["valid_lost_unexplained"] == 0
     assert res["recovered"] >= res["valid_frames"] - 2 and res["valid_frames"] > 2000

@@ -174,6 +174,9 @@ def build_target(target: Target, force: bool = False) -> Path:
             if out_dir.exists():
                 shutil.rmtree(out_dir)
             tmp.rename(out_dir)
+            for old in root.glob(f"{target.name}-*"):  # earlier builds of this target
+                if old != out_dir:
+                    shutil.rmtree(old, ignore_errors=True)
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
@@ -192,6 +195,8 @@ def thumb_target() -> Target:
 
 
 def stm32_target(description_path: str | None = None) -> Target:
+    """The target image; its constants from the description, its encoder timers counting
+    what the paper-rig model says the MCU sees (the drives' pulse output, x4 decoding)."""
     from delta4_env.hardware.mailbox import config_header
 
     ld = f"-Wl,-T,{FIRMWARE_DIR / 'stm32f407.ld'}"

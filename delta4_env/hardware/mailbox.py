@@ -124,11 +124,16 @@ def config_struct(cfg: McuConfig) -> Config:
 
 def config_header(description_path: str | None = None, control_dt: float = 1e-3) -> str:
     """``d4_rig_config.h`` for the STM32 image: the constants of ``McuConfig.from_description``
-    (the numbers live in robot.toml only)."""
+    (the numbers live in robot.toml), the encoder timers at the paper-rig model's resolution
+    (``disturbances.PAPER_RIG.encoder_counts_per_rev``: the drives' pulse output, x4)."""
     from delta4_env import description
+    from delta4_env.disturbances import PAPER_RIG
 
     desc = description.load(description_path) if description_path else description.load()
-    cfg = config_struct(McuConfig.from_description(desc, control_dt))
+    mcu = McuConfig.from_description(
+        desc, control_dt, timer_counts_per_rev=PAPER_RIG.encoder_counts_per_rev
+    )
+    cfg = config_struct(mcu)
 
     def arr(a: ctypes.Array) -> str:
         return "{" + ", ".join(str(int(x)) for x in a) + "}"
