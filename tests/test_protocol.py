@@ -148,7 +148,11 @@ def test_spec_document_test_vectors() -> None:
     doc = " ".join(DOC.read_text().split())
     frames = [
         proto.encode(
-            proto.MsgType.HELLO, 1, version=proto.PROTOCOL_VERSION, schema_hash=proto.SCHEMA_HASH, control_period_us=1000
+            proto.MsgType.HELLO,
+            1,
+            version=proto.PROTOCOL_VERSION,
+            schema_hash=proto.SCHEMA_HASH,
+            control_period_us=1000,
         ),
         proto.encode(proto.MsgType.ENABLE, 2),
         proto.encode(proto.MsgType.TORQUE, 3, tau=[1.0, -0.5, 0.0, 2.0]),
