@@ -114,7 +114,7 @@ def test_lifecycle(rig: Rig) -> None:
     host.activate()
     assert host.state == L.ACTIVE and rig.emu.stats().mcu_state == S.ENABLED
     host.step(np.full(4, 0.05))
-    assert rig.emu.stats().torque_commands == 1
+    _until(lambda: rig.emu.stats().torque_commands == 1)  # the reply may come after step()
     host.deactivate()
     assert host.state == L.INACTIVE and rig.emu.stats().mcu_state == S.DISABLED
     with pytest.raises(BackendError, match="not ACTIVE"):
@@ -220,9 +220,10 @@ def test_safety_layer_limits_the_command(rig: Rig) -> None:
     host.step(np.array([10.0, -10.0, 0.1, 0.0]))
     part = 0.3 * DESC.peak_torque  # below the MCU's clamp (command_full_scale_torque)
     assert part < DESC.command_full_scale_torque
+    _until(lambda: rig.emu.stats().torque_commands == 1)
     assert np.allclose(rig.emu.stats().applied_torque, [part, -part, 0.1, 0.0], atol=1e-6)
     assert host.safety_flags & FLAG_TORQUE
-    assert not host.fault_flags & proto.Fault.TORQUE_CLAMPED
+    assert not rig.emu.stats().fault_flags & proto.Fault.TORQUE_CLAMPED
 
 
 def test_mcu_clamps_at_the_full_scale_torque(rig: Rig) -> None:
@@ -230,8 +231,9 @@ def test_mcu_clamps_at_the_full_scale_torque(rig: Rig) -> None:
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     host.step(np.array([3.0, -3.0, 0.1, 0.0]))
     lim = DESC.command_full_scale_torque
-    assert np.allclose(host.applied_torque, [lim, -lim, 0.1, 0.0], atol=1e-6)
-    assert host.fault_flags & proto.Fault.TORQUE_CLAMPED
+    _until(lambda: rig.emu.stats().torque_commands == 1)
+    assert np.allclose(rig.emu.stats().applied_torque, [lim, -lim, 0.1, 0.0], atol=1e-6)
+    assert rig.emu.stats().fault_flags & proto.Fault.TORQUE_CLAMPED
 
 
 def test_reset_cannot_teleport(rig: Rig) -> None:
@@ -513,6 +515,131 @@ def test_cli_hil_killed_is_a_dead_link() -> None:
             _pd(host, host.joint_state()[0], 1000)
         assert time.perf_counter() - t0 < 0.5
         host.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+# ---- link diagnostics and stop causes (issue 14) ---------------------------------------------
+def test_stop_cause_host_stall(strict_rig: Rig) -> None:
+    from delta4_env.hardware.host import McuStoppedError
+
+    host = strict_rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.zeros(4))
+    time.sleep(0.03)
+    with pytest.raises(McuStoppedError, match=r"WATCHDOG.*host loop stalled: \d+\.\d ms") as exc:
+        host.step(np.zeros(4))
+    assert exc.value.flags & proto.Fault.WATCHDOG
+    link = host.diagnostics()
+    assert link["stop_cause"] and "stalled" in link["stop_cause"]
+    assert link["watchdog_trips"] == 1 and link["longest_host_period_ms"] > 25
+
+
+def test_stop_cause_corrupted_link() -> None:
+    """Commands lost on the link, not a host stall: the message says so, with the counts."""
+    from delta4_env.hardware.host import McuStoppedError
+
+    r = Rig(watchdog_periods=5, faults=FaultConfig(corrupt_frames=0.45, seed=2))
+    try:
+        host = r.connect(timeout=0.5)
+        host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+        with pytest.raises(McuStoppedError) as exc:
+            for _ in range(5000):
+                host.step(np.zeros(4))
+        msg = str(exc.value)
+        longest = host.monitor.window(8)[0]
+        print(msg)
+        if longest <= 5 * DT:  # the host kept its pace: the link is to blame
+            assert "the link lost commands" in msg and "bad frames at the MCU" in msg
+        else:  # this loaded box stalled the host too: then that is what it must say
+            assert "host loop stalled" in msg
+        link = host.diagnostics()
+        assert link["bad_frames_at_mcu"] > 0 and link["bad_frames_at_host"] > 0
+        assert link["frames_sent"] > link["steps"] and link["stop_cause"] == msg
+    finally:
+        r.close()
+
+
+def test_stop_cause_estop_button(rig: Rig) -> None:
+    host = rig.connect()
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    host.step(np.zeros(4))
+    rig.emu.press_estop()
+    with pytest.raises(BackendError, match="e-stop button on the rig was pressed"):
+        _pd(host, host.joint_state()[0], 50)
+
+
+def test_diagnostics_is_json_and_empty_before_use(rig: Rig) -> None:
+    import json
+
+    host = rig.connect()
+    assert host.diagnostics() == {}
+    host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
+    _pd(host, host.joint_state()[0], 20)
+    link = json.loads(json.dumps(host.diagnostics(), allow_nan=False))
+    for key in (
+        "frames_sent",
+        "frames_received",
+        "bad_frames_at_host",
+        "bad_frames_at_mcu",
+        "watchdog_trips",
+        "retries",
+        "longest_host_period_ms",
+        "stop_cause",
+    ):
+        assert key in link
+    assert link["steps"] == 20 and link["stop_cause"] is None
+
+
+# ---- `delta4 hil`: every bad option refused with one line (issue 14's sweep) --------------------
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["--control-dt", "1e9"],
+        ["--control-dt", "nan"],
+        ["--control-dt", "0"],
+        ["--control-dt", "x"],
+        ["--watchdog-periods", "0"],
+        ["--watchdog-periods", "1e9"],
+        ["--watchdog-periods", "2.5"],
+        ["--latency-ms", "-1"],
+        ["--latency-ms", "inf"],
+        ["--corrupt-frames", "2"],
+        ["--drop-bytes", "nan"],
+        ["--seed", "-1"],
+        ["--mcu", "z80"],
+        ["--backend", "foo"],
+        ["--disturbance", "bogus"],
+        ["--description", "/nonexistent.toml"],
+        ["--count-instructions"],
+        ["--bogus"],
+    ],
+)
+def test_cli_hil_refuses_bad_input_in_one_line(
+    bad: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from delta4_env.cli.main import main
+
+    argv = ["hil", *bad] if bad[0] == "--backend" else ["hil", "--backend", "integrator", *bad]
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse's refusals
+        rc = exc.code
+    out = capsys.readouterr()
+    lines = out.err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, out.err
+    assert "error" in lines[0] and "Traceback" not in out.err and out.out == ""
+
+
+def test_cli_hil_stops_promptly_at_the_longest_period() -> None:
+    """--control-dt at its bound (0.1 s): SIGTERM still ends it within a second."""
+    proc, _device = _spawn_hil("--control-dt", "0.1")
+    try:
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(5) == 0 and time.monotonic() - t0 < 1.0
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -1,35 +1,57 @@
-"""`delta4 hil`: serve the MCU emulator (the rig in software) on a pseudo-terminal.
+"""`delta4 hil`: serve an MCU (the rig in software) on a pseudo-terminal.
 
 The first stdout line is ``device: PATH``; point a host at it, e.g.
-``--backend serial:PATH`` or ``SerialBackend(PATH, description)``. Serves until SIGINT or
-SIGTERM, then exits 0 after printing the emulator's counters on stderr.
+``delta4 evaluate --backend serial:PATH`` or ``SerialBackend.from_port(PATH)``. ``--mcu``
+chooses the MCU: ``python`` (the reference state machine), ``c`` (the C firmware, host build)
+or ``thumb`` (the Cortex-M4F build of the same C under Unicorn, instruction by instruction).
+Serves until SIGINT or SIGTERM, then exits 0 after printing the emulator's counters on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
-from typing import Any
+from typing import Any, NoReturn
 
 from delta4_env import description as description_mod
 from delta4_env.backends.base import Backend, PlantConfig
+from delta4_env.description import RobotDescription
+from delta4_env.hardware.mcu_select import MCU_KINDS
 
 PLANTS = ("pybullet", "analytic", "integrator")
+CONTROL_DT_RANGE = (1e-4, 0.1)  # s: what an MCU tick can be
 
 
-def make_plant_config(disturbance: str | None) -> PlantConfig:
-    """The robot behind the emulator: the nominal description, or a disturbance preset's plant."""
-    nominal = description_mod.load()
+def make_plant_config(
+    disturbance: str | None, nominal: RobotDescription | None = None
+) -> PlantConfig:
+    """The robot behind the emulator: the description, or a disturbance preset's plant."""
+    nominal = nominal or description_mod.load()
     if not disturbance:
         return PlantConfig(description=nominal)
     try:
         from delta4_env.disturbances import make_plant
     except ImportError as exc:
         raise ValueError(f"disturbance presets are not available in this build ({exc})") from None
-    return make_plant(nominal, disturbance)
+    try:
+        return make_plant(nominal, disturbance)
+    except ValueError as exc:
+        raise ValueError(f"--disturbance: {exc}") from None
+
+
+def encoder_counts_per_rev(disturbance: str | None) -> int | None:
+    """The MCU's encoder timers per revolution under a preset's sensor model (None: the wire
+    resolution): the rig's own sensors, since a real backend gets no simulated sensor model."""
+    if not disturbance:
+        return None
+    from delta4_env.disturbances import preset
+
+    dist = preset(disturbance)
+    return dist.encoder_counts_per_rev if dist.quantize_encoder else None
 
 
 def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> Backend:
@@ -50,22 +72,73 @@ def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> B
         ) from None
 
 
+def _number(text: str, kind: type, what: str) -> Any:
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}, got {text!r}") from None
+
+
 def _fraction(text: str) -> float:
-    value = float(text)
+    value = _number(text, float, "must be a fraction in [0, 1]")
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be a fraction in [0, 1], got {text}")
     return value
 
 
+def _positive_int(text: str) -> int:
+    value = _number(text, int, "must be an integer in 1..65535")
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be an integer in 1..65535, got {text}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    lo, hi = CONTROL_DT_RANGE
+    value = _number(text, float, f"must be a period within {lo:g}..{hi:g} s")
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"must be a period within {lo:g}..{hi:g} s, got {text}")
+    return value
+
+
+def _latency_ms(text: str) -> float:
+    value = _number(text, float, "must be within 0..10000 ms")
+    if not (math.isfinite(value) and 0.0 <= value <= 10_000.0):
+        raise argparse.ArgumentTypeError(f"must be within 0..10000 ms, got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    value = _number(text, int, "must be an integer >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
 def add_parser(subparsers: Any) -> None:
+    from delta4_env.cli.common import add_description_argument
+
     p = subparsers.add_parser(
         "hil",
-        help="serve the MCU emulator on a pseudo-terminal (hardware-in-the-loop without hardware)",
+        help="serve an MCU (python, C, or Cortex-M4 under Unicorn) on a pseudo-terminal",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+
+    def one_line_error(message: str) -> NoReturn:  # usage noise hides the one line that matters
+        print(f"delta4 hil: error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+    p.error = one_line_error  # type: ignore[method-assign]
+    p.add_argument("--mcu", default="python", choices=MCU_KINDS, help="the MCU (default python)")
     p.add_argument("--backend", default="pybullet", choices=PLANTS, help="simulated robot")
-    p.add_argument("--disturbance", default=None, metavar="PRESET", help="plant disturbance preset")
+    p.add_argument(
+        "--disturbance",
+        default=None,
+        metavar="PRESET",
+        help="plant disturbance preset; its sensor model becomes the MCU's encoders",
+    )
+    add_description_argument(p)
     p.add_argument(
         "--corrupt-frames",
         type=_fraction,
@@ -82,24 +155,31 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--latency-ms",
-        type=float,
+        type=_latency_ms,
         default=0.0,
         metavar="X",
         help="added latency on MCU -> host frames (ms)",
     )
     p.add_argument(
         "--watchdog-periods",
-        type=int,
+        type=_positive_int,
         default=5,
         metavar="N",
         help="torque watchdog: zero torque after N control periods without a command",
     )
-    p.add_argument("--control-dt", type=float, default=1e-3, metavar="S", help="control period")
-    p.add_argument("--seed", type=int, default=0, help="fault injection seed")
+    p.add_argument(
+        "--control-dt", type=_seconds, default=1e-3, metavar="S", help="control period (s)"
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="fault injection seed")
     p.add_argument(
         "--busy-poll",
         action="store_true",
         help="spin instead of sleeping between frames (MCU-like latency, one core busy)",
+    )
+    p.add_argument(
+        "--count-instructions",
+        action="store_true",
+        help="--mcu thumb: count the Thumb instructions of every tick (worst one at exit)",
     )
     p.set_defaults(run=run)
 
@@ -107,24 +187,38 @@ def add_parser(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from delta4_env.hardware.emulator import Emulator
     from delta4_env.hardware.faults import FaultConfig
+    from delta4_env.hardware.mcu import McuConfig
 
+    if args.count_instructions and args.mcu != "thumb":
+        raise ValueError("--count-instructions needs --mcu thumb")
     faults = FaultConfig(
         drop_bytes=args.drop_bytes,
         corrupt_frames=args.corrupt_frames,
         latency_s=args.latency_ms * 1e-3,
         seed=args.seed,
     )
-    if args.watchdog_periods < 1:
-        raise ValueError("--watchdog-periods must be >= 1")
-    plant = make_plant_config(args.disturbance)
-    backend = make_emulator_backend(args.backend, plant, args.control_dt)
-    emu = Emulator(
-        backend,
+    nominal = description_mod.load(args.description) if args.description else None
+    plant = make_plant_config(args.disturbance, nominal)
+    config = McuConfig.from_description(
         plant.description,
-        watchdog_periods=args.watchdog_periods,
-        faults=faults,
-        busy_poll=args.busy_poll,
+        args.control_dt,
+        args.watchdog_periods,
+        timer_counts_per_rev=encoder_counts_per_rev(args.disturbance),
     )
+    backend = make_emulator_backend(args.backend, plant, args.control_dt)
+    try:
+        emu = Emulator(
+            backend,
+            plant.description,
+            faults=faults,
+            config=config,
+            busy_poll=args.busy_poll,
+            mcu=args.mcu,
+            count_instructions=args.count_instructions,
+        )
+    except BaseException:
+        backend.close()
+        raise
     stop = threading.Event()
 
     def _on_signal(signum: int, frame: object) -> None:
@@ -134,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(f"device: {emu.device}", flush=True)
         print(
-            f"delta4 hil: serving the MCU emulator ({args.backend} plant, watchdog "
+            f"delta4 hil: serving the {args.mcu} MCU ({args.backend} plant, watchdog "
             f"{args.watchdog_periods} x {args.control_dt * 1e3:g} ms); Ctrl-C to stop",
             file=sys.stderr,
             flush=True,
@@ -146,12 +240,17 @@ def run(args: argparse.Namespace) -> int:
         emu.close()
     st = emu.stats()
     summary = {
+        "mcu": st.mcu_kind,
         "frames_rx": st.frames_rx,
         "bad_frames_rx": st.bad_frames_rx,
         "frames_tx": st.frames_tx,
         "torque_commands": st.torque_commands,
+        "ticks": st.ticks,
+        "plant_steps": st.plant_steps,
         "watchdog_trips": st.watchdog_trips,
         "watchdog_latency_ms": [round(x * 1e3, 3) for x in st.watchdog_latencies_s],
+        "ticks_late_max_ms": round(st.ticks_late_max_s * 1e3, 3),
+        "tick_instructions_max": st.tick_instructions_max,
         "mcu_state": st.mcu_state.name,
     }
     print(f"delta4 hil: stopped {json.dumps(summary)}", file=sys.stderr, flush=True)

@@ -166,7 +166,8 @@ class Emulator:
             due = self.injector.next_due()
             if due is not None:
                 wake = min(wake, due)
-            timeout = 0.0 if self.busy_poll else max(0.0, wake - now)
+            # bounded, so that a stop request is seen within 50 ms whatever the period
+            timeout = 0.0 if self.busy_poll else min(0.05, max(0.0, wake - now))
             self._receive(timeout)
             now = self._clock()
             if now >= next_tick:

@@ -24,13 +24,10 @@ tau_k was applied, i.e. one period behind the simulators' convention (docs/proto
 
 from __future__ import annotations
 
-import collections
 import contextlib
-import dataclasses
 import enum
 import math
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -38,12 +35,12 @@ import numpy as np
 from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.description import RobotDescription
 from delta4_env.errors import BackendError
-from delta4_env.hardware.link import LinkError, SerialLink
+from delta4_env.hardware.approach import approach
+from delta4_env.hardware.channel import McuChannel, McuInfo, reply_name
+from delta4_env.hardware.diagnostics import StepMonitor, link_report, stop_cause
+from delta4_env.hardware.link import LinkError
 from delta4_env.hardware.protocol import (
-    ESTOP_FAULTS,
     LATCHED_FAULTS,
-    PROTOCOL_VERSION,
-    SCHEMA_HASH,
     EstopReason,
     Fault,
     McuState,
@@ -51,12 +48,11 @@ from delta4_env.hardware.protocol import (
     MsgType,
     Reply,
     describe_faults,
-    encode,
-    host_parser,
-    seq_newer,
 )
 from delta4_env.hardware.timing import LoopClock
 from delta4_env.safety import SafetyLimits
+
+__all__ = ["Lifecycle", "McuInfo", "McuStoppedError", "SerialBackend"]
 
 
 class Lifecycle(enum.Enum):
@@ -66,24 +62,13 @@ class Lifecycle(enum.Enum):
     ERROR = "error"
 
 
-@dataclasses.dataclass(frozen=True)
-class McuInfo:
-    """What the MCU announced in its HELLO_ACK."""
+class McuStoppedError(BackendError):
+    """The MCU left ENABLED by itself; the message names the cause (:func:`.stop_cause`)."""
 
-    version: int
-    schema_hash: int
-    control_period_us: int
-    watchdog_periods: int
-    n_joints: int
-    encoder_bits: int
-    torque_limit: float
-
-
-def _reply_name(code: int) -> str:
-    try:
-        return Reply(code).name
-    except ValueError:
-        return f"0x{code:02x}"
+    def __init__(self, message: str, state: McuState, flags: int) -> None:
+        super().__init__(message)
+        self.state = state
+        self.flags = flags
 
 
 class SerialBackend(Backend):
@@ -135,35 +120,18 @@ class SerialBackend(Backend):
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
         self.busy_wait = bool(busy_wait)
         self.safety = SafetyLimits.from_description(description, torque_scale=torque_scale)
-        self._link = SerialLink(port, baudrate)
-        self._parser = host_parser()
+        self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
-        self._seq = 0
         self.info: McuInfo | None = None
         self.last_error: str | None = None
-        # latest MCU report
-        self._q = np.zeros(4)
-        self._dq = np.zeros(4)
-        self._tau_applied = np.zeros(4)
-        self.mcu_state = McuState.IDLE
-        self.fault_flags = 0
-        self.mcu_time_us = 0
-        self.mcu_rx_bad_frames = 0
+        self.stop_reason: str | None = None
         self.safety_flags = 0
-        self._mcu_seq: int | None = None
-        # first frame sent since the last valid frame received: the dead-link clock starts here,
-        # so that a host that was itself descheduled does not blame the link
-        self._unanswered_since: float | None = None
-        #: MCU-side events (unsolicited STATEs): (mcu_time_us, state, fault_flags), newest last
-        self.mcu_events: collections.deque[tuple[int, McuState, int]] = collections.deque(
-            maxlen=100
-        )
         #: MCU clock (us) at which the last TORQUE was applied (from its STATE reply)
         self.last_command_mcu_time_us: int | None = None
+        self.monitor = StepMonitor()
         self.clock = LoopClock(self.control_dt, spin, history)
         self.steps = 0
         self.missed_replies = 0
-        self.mcu_frames_lost = 0
 
     @classmethod
     def from_port(
@@ -179,6 +147,36 @@ class SerialBackend(Backend):
         desc = load() if description is None else description
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
+    # ---- the MCU's latest report (McuChannel) ------------------------------------------------
+    @property
+    def mcu_state(self) -> McuState:
+        return self._ch.mcu_state
+
+    @property
+    def fault_flags(self) -> int:
+        return self._ch.fault_flags
+
+    @property
+    def mcu_time_us(self) -> int:
+        return self._ch.mcu_time_us
+
+    @property
+    def mcu_events(self) -> Any:
+        """MCU-side events, a deque of (mcu_time_us, state, fault_flags), newest last."""
+        return self._ch.events
+
+    @property
+    def mcu_frames_lost(self) -> int:
+        return self._ch.mcu_frames_lost
+
+    @property
+    def _q(self) -> np.ndarray:
+        return self._ch.q
+
+    @property
+    def _dq(self) -> np.ndarray:
+        return self._ch.dq
+
     # ---- lifecycle -----------------------------------------------------------------------
     @property
     def state(self) -> Lifecycle:
@@ -192,65 +190,18 @@ class SerialBackend(Backend):
             raise BackendError("configure() refused in ERROR: call reconnect()")
         # warm the safety layer up (it may JIT-compile on its first call): not inside step()
         self.safety.limit(np.zeros(4), np.zeros(4), np.zeros(4))
-        self._link.open()
-        self._parser.reset()
-        self._mcu_seq = None
-        self._unanswered_since = None
+        self._ch.open()
         try:
             self._handshake()
             self._poll()
         except BaseException:
-            self._link.close()
+            self._ch.close()
             raise
         self._state = Lifecycle.INACTIVE
 
     def _handshake(self) -> None:
-        ours = {"version": PROTOCOL_VERSION, "schema_hash": SCHEMA_HASH}
-        period_us = round(self.control_dt * 1e6)
-        ack = self._request(
-            MsgType.HELLO,
-            lambda m: m.type == MsgType.HELLO_ACK,
-            self.handshake_timeout,
-            retry=0.05,
-            what="HELLO_ACK",
-            control_period_us=period_us,
-            **ours,
-        )
-        reply = ack.reply
-        if reply == Reply.VERSION_MISMATCH or ack.version != PROTOCOL_VERSION:
-            raise BackendError(
-                f"protocol version mismatch on {self.port}: host speaks v{PROTOCOL_VERSION}, "
-                f"MCU v{ack.version}: flash matching firmware"
-            )
-        if reply == Reply.SCHEMA_MISMATCH or ack.schema_hash != SCHEMA_HASH:
-            raise BackendError(
-                f"protocol schema mismatch on {self.port}: host 0x{SCHEMA_HASH:08X}, MCU "
-                f"0x{ack.schema_hash:08X} (same version, other message layout): rebuild one side"
-            )
-        if reply == Reply.PERIOD_MISMATCH:
-            raise BackendError(
-                f"control period mismatch on {self.port}: host {period_us} us, "
-                f"MCU {ack.control_period_us} us"
-            )
-        if reply != Reply.OK:
-            raise BackendError(
-                f"MCU on {self.port} refused the handshake (reply {_reply_name(reply)})"
-            )
-        if ack.n_joints != 4:
-            raise BackendError(f"MCU on {self.port} drives {ack.n_joints} joints, expected 4")
-        if ack.encoder_bits != self.description.encoder_bits:
-            raise BackendError(
-                f"encoder resolution mismatch: MCU {ack.encoder_bits} bits, description "
-                f"{self.description.encoder_bits} bits"
-            )
-        self.info = McuInfo(
-            ack.version,
-            ack.schema_hash,
-            ack.control_period_us,
-            ack.watchdog_periods,
-            ack.n_joints,
-            ack.encoder_bits,
-            ack.torque_limit,
+        self.info = self._ch.handshake(
+            round(self.control_dt * 1e6), self.description.encoder_bits, self.handshake_timeout
         )
 
     def activate(self) -> None:
@@ -283,7 +234,7 @@ class SerialBackend(Backend):
         if st.mcu_state != McuState.ENABLED:
             raise BackendError(
                 f"MCU refused ENABLE (state {McuState(st.mcu_state).name}, reply "
-                f"{_reply_name(st.reply)}, faults {describe_faults(st.fault_flags)})"
+                f"{reply_name(st.reply)}, faults {describe_faults(st.fault_flags)})"
             )
         self._state = Lifecycle.ACTIVE
         self.clock.restart()
@@ -313,15 +264,15 @@ class SerialBackend(Backend):
 
     def reconnect(self) -> None:
         """Close and reopen the port and handshake again. Ends INACTIVE, never ACTIVE."""
-        self._link.close()
+        self._ch.close()
         self._state = Lifecycle.UNCONFIGURED
         self.configure()
 
     def estop(self, reason: EstopReason = EstopReason.OPERATOR) -> None:
         """Latch the MCU's e-stop (zero torque, drives off) and wait for it to confirm."""
-        if not self._link.is_open:
+        if not self._ch.is_open:
             raise BackendError("estop(): the serial port is not open")
-        self._send_estop(reason)
+        self._ch.send_estop(reason)
         st = self._poll()
         if st.mcu_state != McuState.ESTOP:
             raise BackendError(f"MCU did not confirm the e-stop (state {st.mcu_state})")
@@ -336,15 +287,15 @@ class SerialBackend(Backend):
             raise BackendError("clear_estop() refused: the e-stop button is still pressed")
         if st.mcu_state == McuState.ESTOP:
             raise BackendError(
-                f"clear_estop() failed: MCU still in ESTOP (reply {_reply_name(st.reply)})"
+                f"clear_estop() failed: MCU still in ESTOP (reply {reply_name(st.reply)})"
             )
 
     def close(self) -> None:
         """Send an e-stop and close the port. A second call is a no-op."""
-        if self._link.is_open:
+        if self._ch.is_open:
             with contextlib.suppress(BackendError):
-                self._send_estop(EstopReason.HOST_CLOSE, confirm=0.05)
-        self._link.close()
+                self._ch.send_estop(EstopReason.HOST_CLOSE, confirm=0.05)
+        self._ch.close()
         self._state = Lifecycle.UNCONFIGURED
 
     def __enter__(self) -> SerialBackend:
@@ -393,28 +344,9 @@ class SerialBackend(Backend):
         self.clock.restart()
 
     def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
-        """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``.
-
-        A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
-        every command goes through :meth:`step` (safety layer, timing, watchdog). This is how a
-        real rig reaches an episode's start: it cannot be placed there.
-        """
-        q_target = np.asarray(q_target, dtype=float)
-        if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
-            raise ValueError(f"approach target must be 4 finite angles, got {q_target!r}")
-        speed = self.approach_speed or 0.3
-        q0 = self._q.copy()
-        duration = max(0.2, float(np.max(np.abs(q_target - q0))) / speed)
-        dt = self.control_dt
-        kp, kd, ki = 60.0, 1.5, 300.0  # N*m/rad, N*m*s/rad, N*m/(rad*s): gentle, gravity via I
-        integral = np.zeros(4)
-        steps = round((duration + settle) / dt)
-        for k in range(steps):
-            s = min(1.0, k * dt / duration)
-            blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
-            error = q0 + blend * (q_target - q0) - self._q
-            integral = np.clip(integral + error * dt, -0.01, 0.01)
-            self.step(kp * error - kd * self._dq + ki * integral)
+        """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``
+        (:func:`.approach.approach`): how a real rig reaches an episode's start."""
+        approach(self, q_target, self.approach_speed or 0.3, settle)
 
     def step(self, tau: Any) -> None:
         """Refuse a bad command before anything is sent (the contract), and, this being a real
@@ -453,9 +385,10 @@ class SerialBackend(Backend):
         safe, self.safety_flags = self.safety.limit(cmd, self._q, self._dq)
         if not np.all(np.isfinite(safe)):  # defence in depth: nothing non-finite on the wire
             raise BackendError(f"safety layer returned non-finite torque {safe!r}")
+        ch = self._ch
         t_send = self.clock.wait()
-        seq = self._send(MsgType.TORQUE, tau=safe.tolist())
-        reply = self._await(
+        seq = ch.send(MsgType.TORQUE, tau=safe.tolist())
+        reply = ch.await_frame(
             lambda m: m.type == MsgType.STATE and m.echo_seq == seq,
             t_send + self.reply_timeout,
             busy=self.busy_wait,
@@ -463,7 +396,7 @@ class SerialBackend(Backend):
         now = time.perf_counter()
         if reply is None:
             self.missed_replies += 1
-            since = self._unanswered_since
+            since = ch.unanswered_since
             if since is not None and now - since > self.timeout:
                 raise LinkError(
                     f"serial link {self.port}: no valid frame from the MCU for "
@@ -474,16 +407,17 @@ class SerialBackend(Backend):
             self.clock.rtts.append(now - t_send)
             if reply.reply == Reply.OK:
                 self.last_command_mcu_time_us = reply.mcu_time_us
-            if reply.reply not in (Reply.OK, Reply.STALE_SEQ):
-                raise BackendError(
-                    f"MCU refused TORQUE: reply {_reply_name(reply.reply)}, state "
-                    f"{McuState(reply.mcu_state).name}, faults {describe_faults(reply.fault_flags)}"
-                )
-        if self.mcu_state != McuState.ENABLED:
+        period = self.clock.periods[-1] if len(self.clock.periods) and self.steps else None
+        bad_host = ch.parser.stats.bad_frames
+        self.monitor.record(period, ch.mcu_bad_total, bad_host, self.missed_replies)
+        if ch.mcu_state != McuState.ENABLED:
+            n = self.info.watchdog_periods if self.info else 5
+            cause = stop_cause(ch.mcu_state, ch.fault_flags, self.monitor, n, self.control_dt)
+            raise McuStoppedError(cause, ch.mcu_state, ch.fault_flags)
+        if reply is not None and reply.reply not in (Reply.OK, Reply.STALE_SEQ):
             raise BackendError(
-                f"MCU left ENABLED: state {self.mcu_state.name}, faults "
-                f"{describe_faults(self.fault_flags)}"
-                + (" (host loop stalled?)" if self.fault_flags & Fault.WATCHDOG else "")
+                f"MCU refused TORQUE: reply {reply_name(reply.reply)}, state "
+                f"{McuState(reply.mcu_state).name}, faults {describe_faults(reply.fault_flags)}"
             )
         self.steps += 1
 
@@ -498,7 +432,7 @@ class SerialBackend(Backend):
     @property
     def applied_torque(self) -> np.ndarray:
         """What the MCU reports it outputs to the drives (N*m)."""
-        return self._tau_applied.copy()
+        return self._ch.tau_applied.copy()
 
     def watchdog_latency_mcu(self) -> float | None:
         """Last command -> the MCU's watchdog trip, in s on the MCU's clock (None if no trip)."""
@@ -523,12 +457,19 @@ class SerialBackend(Backend):
                 "steps": self.steps,
                 "watchdog_periods": n,
                 "missed_replies": self.missed_replies,
-                "host_bad_frames": self._parser.stats.bad_frames,
-                "mcu_bad_frames": self.mcu_rx_bad_frames,
-                "mcu_frames_lost": self.mcu_frames_lost,
+                "host_bad_frames": self._ch.parser.stats.bad_frames,
+                "mcu_bad_frames": self._ch.mcu_bad_total,
+                "mcu_frames_lost": self._ch.mcu_frames_lost,
             }
         )
         return stats
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The link object of ``evaluate --json``: frames each way, bad frames at either end,
+        watchdog trips, retries, the longest host period and why the run stopped (if it did)."""
+        if self._ch.frames_sent == 0:
+            return {}
+        return link_report(self._ch, self.timing_stats(), self.stop_reason)
 
     @property
     def overruns(self) -> int:
@@ -547,116 +488,16 @@ class SerialBackend(Backend):
 
     def _fail(self, exc: BaseException) -> None:
         self.last_error = f"{type(exc).__name__}: {exc}"
+        self.stop_reason = str(exc)
         self._state = Lifecycle.ERROR
         reason = (
             EstopReason.HOST_FAULT if isinstance(exc, BackendError) else EstopReason.HOST_EXCEPTION
         )
         with contextlib.suppress(BackendError):
-            self._send_estop(reason, confirm=0.02)
-
-    def _send_estop(self, reason: EstopReason, confirm: float = 0.0) -> None:
-        """Three ESTOP frames back to back: one lost or corrupted frame must not cancel it.
-
-        With ``confirm`` > 0, wait up to that long (s) for a STATE showing the e-stop.
-        """
-        for _ in range(3):
-            self._send(MsgType.ESTOP, reason=int(reason))
-        if confirm > 0:
-            self._await(
-                lambda m: m.type == MsgType.STATE and m.mcu_state == McuState.ESTOP,
-                time.perf_counter() + confirm,
-            )
-
-    def _send(self, type_: MsgType, **fields: Any) -> int:
-        self._seq = (self._seq + 1) & 0xFFFF
-        frame = encode(type_, self._seq, **fields)
-        now = time.perf_counter()
-        self._link.write(frame, now + self.timeout)
-        if self._unanswered_since is None:
-            self._unanswered_since = now
-        return self._seq
-
-    def _process(self, msg: Message) -> None:
-        self._unanswered_since = None
-        if msg.type != MsgType.STATE:
-            return
-        if self._mcu_seq is not None:
-            if not seq_newer(msg.seq, self._mcu_seq):
-                return  # an older report arriving late: keep the newer one
-            self.mcu_frames_lost += ((msg.seq - self._mcu_seq) & 0xFFFF) - 1
-        self._mcu_seq = msg.seq
-        self._q = np.asarray(msg.counts, dtype=float) * self.description.encoder_resolution
-        self._dq = np.asarray(msg.dq, dtype=float)
-        self._tau_applied = np.asarray(msg.tau_applied, dtype=float)
-        try:
-            self.mcu_state = McuState(msg.mcu_state)
-        except ValueError:
-            self.mcu_state = McuState.FAULT
-        self.fault_flags = msg.fault_flags
-        self.mcu_time_us = msg.mcu_time_us
-        self.mcu_rx_bad_frames = msg.rx_bad_frames
-        if msg.reply == Reply.EVENT:
-            self.mcu_events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))
-        if msg.fault_flags & ESTOP_FAULTS and self.mcu_state != McuState.ESTOP:
-            self.mcu_state = McuState.ESTOP  # defensive: trust the flag over the state byte
-
-    def _await(
-        self, match: Callable[[Message], bool], deadline: float, busy: bool = False
-    ) -> Message | None:
-        """Process incoming frames until one matches or ``deadline`` passes.
-
-        ``busy`` polls instead of blocking in select (no wake-up latency, one core busy).
-        """
-        while True:
-            if busy:
-                data = self._link.read(0.0)
-                if not data:
-                    if time.perf_counter() >= deadline:
-                        return None
-                    continue
-            else:
-                data = self._link.read(deadline)
-                if not data:
-                    return None
-            found = None
-            for msg in self._parser.feed(data):
-                self._process(msg)
-                if found is None and match(msg):
-                    found = msg
-            if found is not None:
-                return found
-
-    def _request(
-        self,
-        type_: MsgType,
-        match: Callable[[Message], bool],
-        timeout: float,
-        retry: float,
-        what: str,
-        **fields: Any,
-    ) -> Message:
-        """Send, retransmitting every ``retry`` s, until a matching reply or ``timeout``."""
-        end = time.perf_counter() + timeout
-        while True:
-            seq = self._send(type_, **fields)
-            wait = min(end, time.perf_counter() + retry)
-            reply = self._await(lambda m, s=seq: match(m) and m.echo_seq == s, wait)
-            if reply is not None:
-                return reply
-            if time.perf_counter() >= end:
-                raise LinkError(
-                    f"serial link {self.port}: no {what} from the MCU within "
-                    f"{timeout * 1e3:.0f} ms (is the firmware running? right port?)"
-                )
+            self._ch.send_estop(reason, confirm=0.02)
 
     def _command(self, type_: MsgType) -> Message:
-        return self._request(
-            type_,
-            lambda m: m.type == MsgType.STATE,
-            self.timeout,
-            retry=max(0.01, 5 * self.control_dt),
-            what=f"reply to {type_.name}",
-        )
+        return self._ch.command(type_, retry=max(0.01, 5 * self.control_dt))
 
     def _poll(self) -> Message:
         """HEARTBEAT -> a fresh STATE (never feeds the torque watchdog)."""

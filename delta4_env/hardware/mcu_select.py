@@ -12,12 +12,15 @@ def make_mcu(kind: str, config: McuConfig, *, count_instructions: bool = False) 
     """A fresh MCU of ``kind`` with ``config`` (the firmware is built on first use)."""
     if kind == "python":
         return Mcu(config)
-    if kind == "c":
-        from delta4_env.hardware.ccore import CMcu
+    try:
+        if kind == "c":
+            from delta4_env.hardware.ccore import CMcu
 
-        return CMcu(config)
-    if kind == "thumb":
-        from delta4_env.hardware.thumb import ThumbMcu
+            return CMcu(config)
+        if kind == "thumb":
+            from delta4_env.hardware.thumb import ThumbMcu
 
-        return ThumbMcu(config, count_instructions=count_instructions)
+            return ThumbMcu(config, count_instructions=count_instructions)
+    except ModuleNotFoundError as exc:
+        raise ValueError(f"--mcu {kind} needs {exc.name}: pip install -e '.[firmware]'") from None
     raise ValueError(f"unknown MCU {kind!r}: choose one of {', '.join(MCU_KINDS)}")

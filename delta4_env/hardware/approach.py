@@ -1,0 +1,40 @@
+"""Bringing a real robot to an episode's start: it cannot be placed there (docs/protocol.md 11)."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class _Steppable(Protocol):
+    control_dt: float
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def step(self, tau: np.ndarray) -> None: ...
+
+
+def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: float = 0.5) -> None:
+    """Move the joints to ``q_target`` under closed-loop joint PID at ``speed`` rad/s.
+
+    A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
+    every command goes through ``robot.step`` (safety layer, timing, watchdog).
+    """
+    q_target = np.asarray(q_target, dtype=float)
+    if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
+        raise ValueError(f"approach target must be 4 finite angles, got {q_target!r}")
+    if not speed > 0:
+        raise ValueError(f"approach speed must be > 0 rad/s, got {speed!r}")
+    q0, _ = robot.joint_state()
+    duration = max(0.2, float(np.max(np.abs(q_target - q0))) / speed)
+    dt = robot.control_dt
+    kp, kd, ki = 60.0, 1.5, 300.0  # N*m/rad, N*m*s/rad, N*m/(rad*s): gentle, gravity via I
+    integral = np.zeros(4)
+    for k in range(round((duration + settle) / dt)):
+        s = min(1.0, k * dt / duration)
+        blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
+        q, dq = robot.joint_state()
+        error = q0 + blend * (q_target - q0) - q
+        integral = np.clip(integral + error * dt, -0.01, 0.01)
+        robot.step(kp * error - kd * dq + ki * integral)

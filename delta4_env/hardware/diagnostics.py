@@ -1,0 +1,128 @@
+"""Why the MCU stopped, in words: the cause the MCU gave, told apart from a host stall.
+
+A watchdog trip means "no fresh TORQUE for N periods", which has two very different causes:
+the host did not send (its loop stalled) or the link lost what it sent (corrupted or dropped
+frames). :class:`StepMonitor` keeps the last steps' periods and bad-frame counts so that
+:func:`stop_cause` can say which, with the figures; an e-stop, a drive alarm or a limit is named
+as such. The message becomes the ``BackendError`` of ``step()`` and so the episode's
+``termination_reason``.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from typing import Any
+
+from delta4_env.hardware.protocol import Fault, McuState, describe_faults
+
+LIVE = Fault.TORQUE_CLAMPED | Fault.RX_ERROR | Fault.LIMIT_RECOVERY
+
+
+@dataclasses.dataclass(frozen=True)
+class StepRecord:
+    period_s: float | None  # since the previous command (None for the first of a run)
+    bad_at_mcu: int  # cumulative bad frames the MCU reported
+    bad_at_host: int  # cumulative bad frames the host's receiver saw
+    missed: int  # cumulative replies not back in time
+
+
+class StepMonitor:
+    """The last ``depth`` steps of a run, for :func:`stop_cause`."""
+
+    def __init__(self, depth: int = 64) -> None:
+        self.steps: collections.deque[StepRecord] = collections.deque(maxlen=depth)
+        self.longest_period_s = 0.0
+
+    def clear(self) -> None:
+        self.steps.clear()
+
+    def record(
+        self, period_s: float | None, bad_at_mcu: int, bad_at_host: int, missed: int
+    ) -> None:
+        self.steps.append(StepRecord(period_s, bad_at_mcu, bad_at_host, missed))
+        if period_s is not None:
+            self.longest_period_s = max(self.longest_period_s, period_s)
+
+    def window(self, n: int) -> tuple[float, int, int, int]:
+        """(longest period, bad frames at the MCU, at the host, missed replies) over the last n
+        steps."""
+        recent = list(self.steps)[-n:]
+        if not recent:
+            return 0.0, 0, 0, 0
+        first, last = recent[0], recent[-1]
+        longest = max((r.period_s or 0.0) for r in recent)
+        return (
+            longest,
+            last.bad_at_mcu - first.bad_at_mcu,
+            last.bad_at_host - first.bad_at_host,
+            last.missed - first.missed,
+        )
+
+
+def stop_cause(
+    state: McuState, flags: int, monitor: StepMonitor, watchdog_periods: int, dt: float
+) -> str:
+    """One sentence: what the MCU reported and what caused it."""
+    latched = describe_faults(flags & ~LIVE)
+    head = f"MCU stopped ({state.name}, {latched})"
+    if state == McuState.ESTOP:
+        if flags & Fault.ESTOP_BUTTON:
+            return f"{head}: the e-stop button on the rig was pressed"
+        return f"{head}: an ESTOP frame reached the MCU (this host or another one sent it)"
+    for i in range(4):
+        if flags & (int(Fault.DRIVE_ALARM_1) << i):
+            return f"{head}: drive {i + 1} raised its alarm (ALM{i + 1}): read the drive's display"
+    if flags & Fault.WATCHDOG:
+        limit = watchdog_periods * dt
+        longest, bad_mcu, bad_host, missed = monitor.window(watchdog_periods + 3)
+        if longest > limit:
+            return (
+                f"{head}: the host loop stalled: {longest * 1e3:.1f} ms between two commands "
+                f"(watchdog {limit * 1e3:.0f} ms)"
+            )
+        if bad_mcu or bad_host or missed:
+            return (
+                f"{head}: the link lost commands: {bad_mcu} bad frames at the MCU, {bad_host} at "
+                f"the host and {missed} missed replies in the last {watchdog_periods + 3} "
+                f"periods, while the host sent every {longest * 1e3:.1f} ms or faster"
+            )
+        return (
+            f"{head}: no fresh command reached the MCU for {watchdog_periods} periods although "
+            f"the host sent every {longest * 1e3:.1f} ms or faster and saw no bad frame "
+            "(dropped bytes or latency on the link)"
+        )
+    causes = {
+        Fault.JOINT_LIMIT: "a joint left the firmware's hard limits",
+        Fault.OVERSPEED: "a joint exceeded the firmware's velocity limit",
+        Fault.ENCODER: "an encoder read error",
+        Fault.BAD_COMMAND: "a non-finite torque reached the MCU",
+        Fault.PLANT: "the emulator's simulated plant diverged",
+    }
+    for bit, text in causes.items():
+        if flags & bit:
+            return f"{head}: {text}"
+    return f"{head}: the MCU left ENABLED"
+
+
+def link_report(channel: Any, timing: dict[str, Any], stop: str | None) -> dict[str, Any]:
+    """The serial backend's ``diagnostics()``: :meth:`McuChannel.counters` plus the loop's
+    timing and the stop cause (JSON-serializable)."""
+    out: dict[str, Any] = dict(channel.counters())
+    out.update(
+        {
+            "steps": timing["steps"],
+            "missed_replies": timing["missed_replies"],
+            "longest_host_period_ms": _ms(timing["period_max_ms"]),
+            "host_period_p99_ms": _ms(timing["period_p99_ms"]),
+            "rtt_p99_ms": _ms(timing["rtt_p99_ms"]),
+            "overruns": timing["overruns"],
+            "gaps_over_watchdog": timing["gaps_over_watchdog"],
+            "stop_cause": stop,
+        }
+    )
+    return out
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else round(float(x), 3)
