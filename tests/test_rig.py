@@ -58,3 +58,53 @@ def test_a_rig_file_round_trips_and_errors_name_the_file(tmp_path):
     bad.write_text("[rig]\ncoulomb = 9.0\n")
     with pytest.raises(RigError, match=f"{bad}.*coulomb"):
         RigModel.from_toml(bad)
+
+
+def test_the_batched_path_runs_the_drive_chain_like_the_env():
+    """A rig with every drive-chain source on (fractional delay, lag, per-drive gain and
+    offset) plus ripple and encoder: the batched analytic episodes equal the single-env ones
+    (measured: bit for bit), and the chain changes the result (the test can fail)."""
+    from delta4_env.env import Delta4TrackEnv
+    from delta4_env.studies import batched, episodes
+
+    rig = RigModel(
+        {
+            "torque_at_full_scale": 1.3,
+            "loop_delay": 7.5e-4,
+            "drive_lag": 1.2e-3,
+            "drive_gain": (0.97, 1.0, 1.02, 1.03),
+            "drive_offset_volts": (0.03, -0.01, 0.0, 0.02),
+            "ripple_amplitude": 0.05,
+        }
+    )
+    desc, dist = rig.description(DESC), rig.disturbances(DESC)
+
+    class Case:
+        def __init__(self, seed: int) -> None:
+            self.episode_seed = seed
+
+        def disturbances(self):
+            return dist
+
+        def as_dict(self):
+            return {"scenario": self.episode_seed}
+
+    fast = batched.run_scenarios([Case(0), Case(5)], ["pid", "ssmc"], "circle", 0.6, desc)
+    env = Delta4TrackEnv(backend="analytic", disturbance=dist, description=desc, duration=0.6)
+    ideal = Delta4TrackEnv(
+        backend="analytic", description=desc, duration=0.6,
+        disturbance=rig.only(["encoder", "ripple"]).disturbances(DESC),
+    )  # fmt: skip
+    try:
+        for row in fast:
+            policy = episodes.make_policy(row["controller"], env.dt, desc)
+            one = episodes.run_policy(env, policy, row["scenario"])
+            for key in ("tracking_rmse_deg", "sync_rmse_deg", "tracking_j2", "sync_34"):
+                assert row[key] == pytest.approx(one[key], rel=1e-12), key
+            assert row["saturated_fraction"] == one["saturated_fraction"]
+            policy = episodes.make_policy(row["controller"], env.dt, desc)
+            other = episodes.run_policy(ideal, policy, row["scenario"])
+            assert abs(other["sync_rmse_deg"] / row["sync_rmse_deg"] - 1) > 1e-3
+    finally:
+        env.close()
+        ideal.close()

@@ -6,8 +6,10 @@ plant: friction, ripple and its phases, payload, external force), and each contr
 all its robots in one call. Per step, the arithmetic of the single-robot environment is reused,
 robot by robot inside two compiled loops: :func:`delta4_env._kernels.command` (action clip,
 actuator fault, safety limits) and :func:`delta4_env._kernels.sense` (encoder quantization,
-velocity by backward difference, noise, observation, termination). The noise is drawn from each
-episode's own generator in the env's order, so a batched episode reproduces
+velocity by backward difference, noise, observation, termination), and between them the drive
+chain of :mod:`delta4_env.actuators` (transport delay, per-drive gain and offset, torque lag)
+through its own kernel :func:`delta4_env.actuators.actuate`, each robot with its own state. The
+noise is drawn from each episode's own generator in the env's order, so a batched episode reproduces
 ``Delta4TrackEnv(backend="analytic")`` + :func:`delta4_env.evaluation.run_episode` on the same
 scenario (tests/test_studies_batched.py; the RMSEs agree to rounding).
 """
@@ -25,6 +27,7 @@ from numba import njit
 from delta4_env import _kernels, kinematics, observation
 from delta4_env import description as description_mod
 from delta4_env import disturbances as dist_mod
+from delta4_env.actuators import DriveChain, actuate
 from delta4_env.safety import SafetyLimits
 from delta4_env.studies import episodes
 from delta4_env.studies.scenarios import Scenario
@@ -88,8 +91,27 @@ def sense_batch(q, dq, q_noise, dq_noise, q_prev, ref_row, bounds, params, obs, 
     return qm_all, dqm_all
 
 
+@njit(cache=False)
+def drive_batch(tau, alive, active, primed, history, heads, lag, params):
+    """The drive chain of every alive robot whose chain is ``active``, in place on ``tau``:
+    :func:`delta4_env.actuators.actuate` with the robot's own ring ``history[i]``, head, lag
+    state and parameters; on a robot's first call the chain is primed with its command (the
+    drive has been holding it, as :class:`delta4_env.actuators.DriveChain` does)."""
+    for i in range(tau.shape[0]):
+        if not (alive[i] and active[i]):
+            continue
+        if not primed[i]:
+            for r in range(history.shape[1]):
+                history[i, r, :] = tau[i]
+            for j in range(4):
+                lag[i, j] = params[i, 4 + j] * tau[i, j] + params[i, 8 + j]
+            primed[i] = True
+        out, heads[i] = actuate(tau[i].copy(), history[i], heads[i], lag[i], params[i])
+        tau[i, :] = out
+
+
 def warm_up() -> None:
-    """Compile the two loops now (one call each on dummy data)."""
+    """Compile the loops now (one call each on dummy data)."""
     n = 1
     z = np.zeros((n, 4))
     size = observation.SIZE
@@ -103,6 +125,11 @@ def warm_up() -> None:
         np.zeros((n, 4), np.float32), np.array([-1]), np.array([math.inf]), 0.0, z, z,
         np.array([[1.0, 1.0, 1.0, -1.0, 1.0, 1.0]]), np.ones(n, np.bool_), z.copy(),
     )  # fmt: skip
+    drive_batch(
+        z.copy(), np.ones(n, np.bool_), np.ones(n, np.bool_), np.zeros(n, np.bool_),
+        np.zeros((n, 2, 4)), np.zeros(n, np.int64), z.copy(),
+        np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]]),
+    )  # fmt: skip
 
 
 # ---- one chunk ---------------------------------------------------------------------------
@@ -115,9 +142,10 @@ class _Episode:
     sensors: dist_mod.SensorModel
     rng: np.random.Generator
     fault: dist_mod.ActuatorFault | None
+    drive: DriveChain
 
 
-def _prepare(scn: Scenario, desc: Any, ref: Any) -> _Episode:
+def _prepare(scn: Scenario, desc: Any, ref: Any, dt: float) -> _Episode:
     """The env's reset for this scenario: the seeded generator, the ripple phases it draws."""
     from gymnasium.utils import seeding
 
@@ -130,7 +158,8 @@ def _prepare(scn: Scenario, desc: Any, ref: Any) -> _Episode:
     pose0 = ref.x[0]
     if plant.description is not desc:
         pose0, _ = kinematics.forward(plant.description, ref.q[0], pose0)
-    return _Episode(plant, np.asarray(pose0), dist_mod.SensorModel(desc, dist), rng, dist.fault)
+    sensors = dist_mod.SensorModel(desc, dist)
+    return _Episode(plant, np.asarray(pose0), sensors, rng, dist.fault, DriveChain(dist, dt))
 
 
 class _Noise:
@@ -180,20 +209,25 @@ def run_scenarios(
     controllers: list[str],
     trajectory: str,
     duration: float,
-    description: str | None = None,
+    description: str | description_mod.RobotDescription | None = None,
     integrator: str = "euler",
 ) -> list[dict[str, Any]]:
     """Rows (as :func:`delta4_env.studies.episodes.run_scenarios`) of every controller on every
-    scenario, all stepped in one batch of len(scns) x len(controllers) robots."""
+    scenario, all stepped in one batch of len(scns) x len(controllers) robots. A scenario is
+    anything with ``disturbances()``, ``episode_seed`` and ``as_dict()`` (a :class:`Scenario`);
+    ``description`` a path, a description, or None (the shipped one)."""
     from delta4_env.backends.analytic import OK, AnalyticBatch
 
     t_start = time.perf_counter()
-    desc = description_mod.load(description)
+    if isinstance(description, description_mod.RobotDescription):
+        desc = description
+    else:
+        desc = description_mod.load(description)
     dt = 1.0 / CONTROL_HZ
     ref = joint_reference(desc, resolve(trajectory), float(duration), dt)
     ref_block = np.concatenate([ref.q, ref.dq, ref.ddq], axis=1)
     steps = ref.steps
-    eps_list = [_prepare(s, desc, ref) for s in scns]
+    eps_list = [_prepare(s, desc, ref, dt) for s in scns]
     ns, nc = len(scns), len(controllers)
     n = ns * nc  # robot r = c * ns + s
     scn_of = np.tile(np.arange(ns), nc)
@@ -235,6 +269,15 @@ def run_scenarios(
         ext = ep.plant.external_force
         if any(ext.force):
             force[r], force_on[r], force_off[r] = ext.force, ext.t_on, ext.t_off
+    chains = [eps_list[s].drive for s in scn_of]
+    drive_active = np.array([ch.active for ch in chains], dtype=np.bool_)
+    drive_primed = np.zeros(n, dtype=np.bool_)
+    ring = max(ch.history.shape[0] for ch in chains)
+    drive_history = np.zeros((n, ring, 4))
+    drive_heads = np.zeros(n, dtype=np.int64)
+    drive_lag = np.zeros((n, 4))
+    drive_params = np.stack([ch.params for ch in chains])
+    any_drive = bool(drive_active.any())
     reset_params = sense_params.copy()
     reset_params[:, 1] = 0.0
     space = observation.space(desc)
@@ -287,6 +330,11 @@ def run_scenarios(
             actions, fault_joint, fault_start, t, q_meas, dq_meas, command_params, alive, tau
         ):
             raise ValueError("a controller produced a non-finite action")
+        if any_drive:  # delay, analog gain/offset, torque lag (delta4_env.actuators)
+            drive_batch(
+                tau, alive, drive_active, drive_primed, drive_history, drive_heads, drive_lag,
+                drive_params,
+            )  # fmt: skip
         if has_force:
             tb = batch.t
             on = (force_on <= tb) & (tb < force_off)
