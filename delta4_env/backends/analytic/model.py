@@ -105,44 +105,34 @@ def _pose_bias(
     return -np.einsum("...ij,...j->...i", jx, ddq0)
 
 
-def _point_velocity(desc: RobotDescription, x_dot: np.ndarray) -> np.ndarray:
-    """D_i_dot (..., 4, 3) of the platform points for a pose rate x_dot (..., 4) (D is affine
-    in x); also D_i_ddot for x_ddot."""
+@functools.lru_cache(maxsize=64)
+def _rod_fold(desc: RobotDescription) -> tuple[np.ndarray, float]:
+    """(M_x - mu Q, I_arm - mu L1^2): the rods' constant parts folded into the lumped ones,
+    Q = sum_i J_D_i^T J_D_i with J_D_i = dD_i/dx = [I3 | lev_i y] (D is affine in x)."""
+    lm = lumped_model(desc)
     lev = 0.5 * desc.theta_lever * np.asarray(desc.half_sign)
-    out = np.repeat(np.asarray(x_dot, dtype=float)[..., None, :3], 4, axis=-2)
-    out[..., 1] += lev * x_dot[..., 3:4]
-    return out
+    q = np.diag([4.0, 4.0, 4.0, float(lev @ lev)])
+    q[1, 3] = q[3, 1] = float(np.sum(lev))
+    mu = lm.rod_relative_mass
+    mx = _readonly(lm.platform_mass_matrix - mu * q)
+    return mx, lm.arm_inertia - mu * desc.upper_arm_length**2
 
 
-def _elbow(desc: RobotDescription, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """dA_i/dq_i and d2A_i/dq_i^2, each (..., 4, 3)."""
+def _rod_rows(desc: RobotDescription, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """U and V (..., 4, 4): rows J_D_i^T A_i' and J_D_i^T A_i'' (A_i the elbow point)."""
     c, s = np.cos(q)[..., None], np.sin(q)[..., None]
-    z = np.array([0.0, 0.0, 1.0])
     L1 = desc.upper_arm_length
-    return L1 * (-s * desc.radial - c * z), L1 * (-c * desc.radial + s * z)
-
-
-def rod_jacobian(desc: RobotDescription, q: np.ndarray, jx: np.ndarray) -> np.ndarray:
-    """J_rel (..., 4, 3, 4): a_i_dot = J_rel_i q_dot, a_i = D_i - A_i the rods' direction."""
-    q = np.asarray(q, dtype=float)
-    dA, _ = _elbow(desc, q)
-    j = np.stack([_point_velocity(desc, jx[..., :, k]) for k in range(4)], axis=-1)
-    for i in range(4):
-        j[..., i, :, i] -= dA[..., i, :]
-    return j
-
-
-def _rod_acceleration(
-    desc: RobotDescription, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, x_ddot: np.ndarray
-) -> np.ndarray:
-    """a_i_ddot (..., 4, 3) = D_i_ddot - A_i' q_i_ddot - A_i'' q_i_dot^2."""
-    dA, d2A = _elbow(desc, q)
-    return _point_velocity(desc, x_ddot) - dA * ddq[..., None] - d2A * dq[..., None] ** 2
-
-
-def _rod_force(jrel: np.ndarray, a_ddot: np.ndarray, mu: float) -> np.ndarray:
-    """The rods' correction to eq (5)'s joint torques, -mu sum_i J_rel_i^T a_i_ddot (..., 4)."""
-    return -mu * np.einsum("...iaj,...ia->...j", jrel, a_ddot)
+    lev = 0.5 * desc.theta_lever * np.asarray(desc.half_sign)
+    r = desc.radial
+    u = np.empty((*q.shape, 4))
+    v = np.empty((*q.shape, 4))
+    u[..., :3] = -L1 * s * r
+    u[..., 2] = -L1 * c[..., 0]
+    v[..., :3] = -L1 * c * r
+    v[..., 2] = L1 * s[..., 0]
+    u[..., 3] = lev * u[..., 1]
+    v[..., 3] = lev * v[..., 1]
+    return u, v
 
 
 def mass_matrix(desc: RobotDescription, q: np.ndarray, x: np.ndarray | None = None) -> np.ndarray:
@@ -152,12 +142,17 @@ def mass_matrix(desc: RobotDescription, q: np.ndarray, x: np.ndarray | None = No
 
 
 def _mass_from_jacobian(desc: RobotDescription, q: np.ndarray, jx: np.ndarray) -> np.ndarray:
-    """M(q) (..., 4, 4) from the task Jacobian J_x at q."""
-    lm = lumped_model(desc)
-    m = np.einsum("...ki,kl,...lj->...ij", jx, lm.platform_mass_matrix, jx)
-    jrel = rod_jacobian(desc, q, jx)
-    m -= lm.rod_relative_mass * np.einsum("...kai,...kaj->...ij", jrel, jrel)
-    return m + lm.arm_inertia * np.eye(4)
+    """M(q) (..., 4, 4) from the task Jacobian J_x at q.
+
+    The rods' term -mu sum_i J_rel_i^T J_rel_i (J_rel_i = J_D_i J_x - A_i' e_i^T, the rate of
+    arm i's rod vector), folded with |A_i'| = L1: M = (I_arm - mu L1^2) 1 + J_x^T (M_x - mu Q)
+    J_x + mu (U J_x + (U J_x)^T).
+    """
+    mx, arm = _rod_fold(desc)
+    mu = lumped_model(desc).rod_relative_mass
+    uj = _rod_rows(desc, q)[0] @ jx
+    m = np.einsum("...ki,kl,...lj->...ij", jx, mx, jx) + mu * (uj + np.swapaxes(uj, -1, -2))
+    return m + arm * np.eye(4)
 
 
 def gravity_torque(
@@ -188,15 +183,22 @@ def _joint_forces(
     jx: np.ndarray,
     x_ddot: np.ndarray,
 ) -> np.ndarray:
-    """Eq (5)'s left side without friction: I_arm q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot
-    + m g z) - mu sum_i J_rel_i^T a_i_ddot, with the platform acceleration x_ddot."""
+    """Eq (5)'s left side without friction, with the platform acceleration x_ddot: I_arm
+    q_ddot - arm_gravity cos q + J_x^T (M_x x_ddot + m g z) - mu sum_i J_rel_i^T a_i_ddot.
+
+    The rods' accelerations a_i_ddot = J_D_i x_ddot - A_i' q_i_ddot - A_i'' q_i_dot^2, folded
+    (A_i' . A_i'' = 0): (I_arm - mu L1^2) q_ddot - arm_gravity cos q + mu U x_ddot + J_x^T ((M_x
+    - mu Q) x_ddot + m g z + mu (U^T q_ddot + V^T q_dot^2)).
+    """
     lm = lumped_model(desc)
-    w = np.einsum("kl,...l->...k", lm.platform_mass_matrix, x_ddot)
+    mx, arm = _rod_fold(desc)
+    mu = lm.rod_relative_mass
+    u, v = _rod_rows(desc, q)
+    w = x_ddot @ mx  # M_x - mu Q is symmetric
     w[..., 2] += lm.platform_mass * GRAVITY
-    out = lm.arm_inertia * ddq - lm.arm_gravity * np.cos(q)
-    out = out + np.einsum("...ki,...k->...i", jx, w)
-    a_ddot = _rod_acceleration(desc, q, dq, ddq, x_ddot)
-    return out + _rod_force(rod_jacobian(desc, q, jx), a_ddot, lm.rod_relative_mass)
+    w += mu * ((u * ddq[..., None]).sum(axis=-2) + (v * (dq * dq)[..., None]).sum(axis=-2))
+    out = arm * ddq - lm.arm_gravity * np.cos(q) + mu * (u * x_ddot[..., None, :]).sum(axis=-1)
+    return out + (jx * w[..., None, :].swapaxes(-1, -2)).sum(axis=-2)
 
 
 def _external_torque(jx: np.ndarray, f_ext: np.ndarray | None) -> np.ndarray | float:
