@@ -207,7 +207,8 @@ def run_mcu(kind: str, total: int, seed: int) -> dict[str, object]:
     elapsed = time.perf_counter() - t0
     status = mcu.status()
     mcu.close()
-    want = [(f.seq, f.type == proto.MsgType.HELLO) for f in expected]
+    unanswered = (proto.MsgType.REFERENCE, proto.MsgType.RESIDUAL)  # section 16: no reply
+    want = [(f.seq, f.type == proto.MsgType.HELLO) for f in expected if f.type not in unanswered]
     have = [(m.echo_seq, m.type == proto.MsgType.HELLO_ACK) for m in got]
     mismatched = sum(a != b for a, b in zip(want, have, strict=False)) + abs(len(want) - len(have))
     return {

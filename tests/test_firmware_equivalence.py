@@ -31,7 +31,7 @@ def stream() -> tuple[list[replay.Event], bytes]:
 def test_the_stream_exercises_the_state_machine(stream) -> None:
     _events, ref = stream
     msgs = proto.host_parser().feed(b"".join(replay._sent(ref)))
-    replies = {proto.Reply(m.reply) for m in msgs}
+    replies = {proto.Reply(m.reply) for m in msgs if m.type != proto.MsgType.REPORT}
     states = {proto.McuState(m.mcu_state) for m in msgs}
     assert set(proto.McuState) <= states
     assert {
@@ -42,6 +42,7 @@ def test_the_stream_exercises_the_state_machine(stream) -> None:
         proto.Reply.REFUSED_FAULT,
         proto.Reply.ESTOP_ACTIVE,
     } <= replies
+    assert sum(m.type == proto.MsgType.REPORT for m in msgs) > 50  # on-board laws ran
     flags = 0
     for m in msgs:
         flags |= m.fault_flags

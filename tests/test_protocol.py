@@ -292,7 +292,7 @@ def test_fuzz_each_mcu_one_megabyte(kind: str) -> None:
     print({k: v for k, v in res.items() if k != "seed"})
     assert res["bytes"] >= 1_000_000 and res["crashes"] == 0 and res["accepted_corrupt"] == 0
     assert res["replies_not_matching_reference"] == 0
-    assert res["mcu_frames_rx"] == res["reference_accepted"] == res["mcu_replies"]
+    assert res["mcu_frames_rx"] == res["reference_accepted"] > res["mcu_replies"] > 10_000
     assert res["mcu_bad_frames"] == res["reference_bad_frames"] > 10_000
     assert res["valid_recovered"] >= res["valid_frames"] - 10 > 15_000
 

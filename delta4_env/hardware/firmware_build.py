@@ -52,7 +52,13 @@ THUMB = (
     "-fdata-sections",
     "-Wl,--gc-sections",
 )
-CORE = ("core/d4_crc32.c", "core/d4_frame.c", "core/d4_core.c", "core/d4_app.c")
+CORE = (
+    "core/d4_crc32.c",
+    "core/d4_frame.c",
+    "core/d4_law.c",
+    "core/d4_core.c",
+    "core/d4_app.c",
+)
 MAILBOX = ("boards/host/board_mailbox.c",)
 
 

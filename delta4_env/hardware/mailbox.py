@@ -42,6 +42,10 @@ class Config(ctypes.Structure):
         ("hard_velocity", ctypes.c_float),
         ("velocity_scale", ctypes.c_float),
         ("velocity_alpha", ctypes.c_float),
+        ("full_scale_volts", ctypes.c_float),
+        ("nm_per_volt", ctypes.c_float),
+        ("dt", ctypes.c_float),
+        ("resolution", ctypes.c_float),
     ]
 
 
@@ -119,6 +123,10 @@ def config_struct(cfg: McuConfig) -> Config:
         hard_velocity=_f32_limit(cfg.hard_velocity),
         velocity_scale=cfg.velocity_scale,
         velocity_alpha=cfg.velocity_alpha,
+        full_scale_volts=cfg.full_scale_volts,
+        nm_per_volt=cfg.nm_per_volt,
+        dt=cfg.dt32,
+        resolution=cfg.resolution32,
     )
 
 
@@ -151,7 +159,9 @@ def config_header(description_path: str | None = None, control_dt: float = 1e-3)
         f"    {arr(cfg.enc_sign)}, {arr(cfg.enc_offset)}, \\\n"
         f"    {arr(cfg.hard_lower)}, {arr(cfg.hard_upper)}, \\\n"
         f"    {flt(cfg.torque_limit)}, {flt(cfg.hard_velocity)}, {flt(cfg.velocity_scale)}, "
-        f"{flt(cfg.velocity_alpha)} }}\n"
+        f"{flt(cfg.velocity_alpha)}, \\\n"
+        f"    {flt(cfg.full_scale_volts)}, {flt(cfg.nm_per_volt)}, {flt(cfg.dt)}, "
+        f"{flt(cfg.resolution)} }}\n"
         f"#define D4_RIG_VOLTS_PER_NM {flt(volts_per_nm)}\n"
         f"#define D4_RIG_FULL_SCALE_VOLTS {flt(desc.command_full_scale_volts)}\n"
     )

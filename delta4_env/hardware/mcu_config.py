@@ -40,6 +40,7 @@ class McuConfig:
     velocity_alpha: float = 1.0
     enc_sign: tuple[int, int, int, int] = (1, 1, 1, 1)
     enc_offset: tuple[int, int, int, int] = (0, 0, 0, 0)
+    full_scale_volts: float = 8.0  # V: the analog command's range (command_full_scale_volts)
     version: int = PROTOCOL_VERSION
     schema_hash: int = SCHEMA_HASH
 
@@ -75,6 +76,7 @@ class McuConfig:
             "control_dt": control_dt,
             "watchdog_periods": watchdog_periods,
             "torque_limit": desc.command_full_scale_torque,
+            "full_scale_volts": desc.command_full_scale_volts,
             "encoder_bits": desc.encoder_bits,
             "hard_lower": desc.joint_lower - limit_margin,
             "hard_upper": desc.joint_upper + limit_margin,
@@ -109,6 +111,20 @@ class McuConfig:
     @property
     def hard_upper_counts(self) -> int:
         return self._wire(self.hard_upper)
+
+    @property
+    def nm_per_volt(self) -> float:
+        """N*m per volt of the analog command, the float32 the firmware stores."""
+        return float(F32(self.torque_limit / self.full_scale_volts))
+
+    @property
+    def dt32(self) -> float:
+        """The control period (s) as the float32 the firmware's laws integrate with."""
+        return float(F32(self.period_us * 1e-6))
+
+    @property
+    def resolution32(self) -> float:
+        return float(F32(self.resolution))
 
     @property
     def velocity_scale(self) -> float:

@@ -20,13 +20,13 @@ import zlib
 from collections.abc import Iterator
 from typing import Any
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 SYNC = b"\xa5\x5a"
 HEADER = struct.Struct("<BBH")  # LEN, TYPE, SEQ (after the two SYNC bytes)
 CRC = struct.Struct("<I")
 HEADER_SIZE = len(SYNC) + HEADER.size  # 6
 OVERHEAD = HEADER_SIZE + CRC.size  # 10
-MAX_PAYLOAD = 64
+MAX_PAYLOAD = 128
 N_JOINTS = 4
 
 
@@ -40,8 +40,13 @@ class MsgType(enum.IntEnum):
     HEARTBEAT = 0x05
     ESTOP = 0x06
     ESTOP_CLEAR = 0x07
+    LAW = 0x08  # select the on-board law and its gains (answered by STATE)
+    REFERENCE = 0x09  # one reference sample for one tick of the run (not answered)
+    RESIDUAL = 0x0A  # a torque added to the law's output, held (not answered)
+    RUN = 0x0B  # start or stop the on-board law (answered by STATE)
     HELLO_ACK = 0x81
     STATE = 0x82
+    REPORT = 0x83  # the run's state at one tick (unsolicited)
 
 
 class McuState(enum.IntEnum):
@@ -86,7 +91,10 @@ class Fault(enum.IntFlag):
     DRIVE_ALARM_4 = 1 << 11
     PLANT = 1 << 12  # emulator only: the simulated plant raised
     LIMIT_RECOVERY = 1 << 13  # live: a joint beyond its hard limit, only inward torque output
+    BUFFER_UNDERRUN = 1 << 14  # the run's reference buffer ran dry: held, ramped to zero
+    UNDERRUN_HOLD = 1 << 15  # live: the buffer is dry, the law holds the last reference / ramps
     RX_ERROR = 1 << 16  # live: at least one bad frame received since the previous STATE
+    REF_ERROR = 1 << 17  # live: a REFERENCE or RESIDUAL was refused since the previous REPORT
 
 
 DRIVE_ALARMS = Fault.DRIVE_ALARM_1 | Fault.DRIVE_ALARM_2 | Fault.DRIVE_ALARM_3 | Fault.DRIVE_ALARM_4
@@ -99,7 +107,18 @@ LATCHED_FAULTS = (
     | Fault.ENCODER
     | DRIVE_ALARMS
     | Fault.PLANT
+    | Fault.BUFFER_UNDERRUN
 )
+
+
+class Law(enum.IntEnum):
+    """``law`` of a LAW frame: the paper's four laws (baselines/), or none (torque mode)."""
+
+    NONE = 0
+    PID = 1
+    SPID = 2
+    SMC = 3
+    SSMC = 4
 
 
 class EstopReason(enum.IntEnum):
@@ -161,6 +180,34 @@ LAYOUT: dict[MsgType, MessageSpec] = {
         MessageSpec(MsgType.ESTOP, (F("reason", "B"),)),
         MessageSpec(MsgType.ESTOP_CLEAR, ()),
         MessageSpec(
+            MsgType.LAW,
+            (
+                F("law", "B"),
+                F("time_unit", "f"),
+                F("boundary_layer", "f"),
+                F("gains", "f", 4 * N_JOINTS),
+            ),
+        ),
+        MessageSpec(
+            MsgType.REFERENCE,
+            (
+                F("index", "I"),
+                F("q", "f", N_JOINTS),
+                F("dq", "f", N_JOINTS),
+                F("ddq", "f", N_JOINTS),
+            ),
+        ),
+        MessageSpec(MsgType.RESIDUAL, (F("tau", "f", N_JOINTS),)),
+        MessageSpec(
+            MsgType.RUN,
+            (
+                F("run", "B"),
+                F("report_every", "H"),
+                F("hold_periods", "H"),
+                F("ramp_periods", "H"),
+            ),
+        ),
+        MessageSpec(
             MsgType.HELLO_ACK,
             (
                 F("echo_seq", "H"),
@@ -191,6 +238,19 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("tau_applied", "f", N_JOINTS),
             ),
         ),
+        MessageSpec(
+            MsgType.REPORT,
+            (
+                F("mcu_time_us", "I"),
+                F("tick", "I"),
+                F("buffered", "H"),
+                F("mcu_state", "B"),
+                F("fault_flags", "I"),
+                F("counts", "i", N_JOINTS),
+                F("dq", "f", N_JOINTS),
+                F("tau_applied", "f", N_JOINTS),
+            ),
+        ),
     )
 }
 PAYLOAD_SIZES: dict[int, int] = {int(t): spec.size for t, spec in LAYOUT.items()}
@@ -208,6 +268,7 @@ def schema_text() -> str:
         lines.append(f"{int(t):02x} {t.name}({fields})")
     lines.append("states " + " ".join(f"{s.name}={int(s)}" for s in McuState))
     lines.append("replies " + " ".join(f"{r.name}={int(r)}" for r in Reply))
+    lines.append("laws " + " ".join(f"{law.name}={int(law)}" for law in Law))
     bits = " ".join(f"{f.name}={int(f).bit_length() - 1}" for f in Fault if f.name)
     lines.append("faults " + bits)
     return "\n".join(lines) + "\n"

@@ -94,6 +94,21 @@ def session(
     start = hello() + frame(M.ENABLE)
     events.append(Event("R", t_us + 10, start))
     phase = [rng.uniform(0, math.tau) for _ in range(4)]
+    run_index = -1  # next reference index streamed while an on-board law runs; -1: torque mode
+    laws = [
+        (1, 1.0, (40.0, 0.5, 0.2, 0.0)),
+        (2, 1.0, (40.0, 0.5, 0.2, 2.0)),
+        (3, 1e-3, (270.0, 0.2, 0.025, 0.0)),
+        (4, 1e-3, (270.0, 0.2, 0.025, 2.0)),
+    ]
+
+    def reference(index: int) -> bytes:
+        tk = index * 1e-3
+        q = [0.4 + 0.25 * math.sin(1.3 * tk + phase[i]) for i in range(4)]
+        dq = [0.25 * 1.3 * math.cos(1.3 * tk + phase[i]) for i in range(4)]
+        ddq = [-0.25 * 1.69 * math.sin(1.3 * tk + phase[i]) for i in range(4)]
+        return frame(M.REFERENCE, index=index, q=q, dq=dq, ddq=ddq)
+
     while stats.frames < n_frames:
         # ---- the tick at the period boundary: the rig moves, inputs change ----------------
         t_us += 1000
@@ -137,7 +152,33 @@ def session(
             stats.stalls += 1
             continue
         out = b""
-        n_cmd = rng.choices((0, 1, 2), (0.03, 0.92, 0.05))[0]
+        if run_index < 0 and rng.random() < 0.004:  # start an on-board law, prefilled
+            law, unit, g = rng.choice(laws)
+            gains = [x for x in g for _ in range(4)]
+            out += recover() + frame(
+                M.LAW, law=law, time_unit=unit, boundary_layer=0.0, gains=gains
+            )
+            for k in range(30):
+                out += reference(k)
+            out += frame(
+                M.RUN,
+                run=1,
+                report_every=rng.choice((1, 1, 5)),
+                hold_periods=5,
+                ramp_periods=rng.randrange(5, 40),
+            )
+            run_index = 30
+        elif run_index >= 0:  # stream the law's reference, sometimes a residual, then stop
+            for _ in range(rng.choices((0, 1, 2), (0.05, 0.9, 0.05))[0]):
+                piece = reference(run_index)
+                out += spoil(piece) if rng.random() < 0.02 else piece
+                run_index += 1
+            if rng.random() < 0.1:
+                out += frame(M.RESIDUAL, tau=[rng.gauss(0.0, 0.2) for _ in range(4)])
+            if rng.random() < 0.003:
+                out += frame(M.RUN, run=0, report_every=1, hold_periods=0, ramp_periods=1)
+                run_index = -1
+        n_cmd = rng.choices((0, 1, 2), (0.03, 0.92, 0.05))[0] if run_index < 0 else 0
         for _ in range(n_cmd):
             tau = [rng.gauss(0.0, 0.4) for _ in range(4)]
             if rng.random() < 0.05:

@@ -35,7 +35,9 @@ uint32_t d4_core_flags(const d4_core_t *c) {
     uint32_t f = c->faults;
     if (c->clamped) f |= D4_FAULT_TORQUE_CLAMPED;
     if (c->recovery) f |= D4_FAULT_LIMIT_RECOVERY;
+    if (c->running && c->dry) f |= D4_FAULT_UNDERRUN_HOLD;
     if (c->rx_error) f |= D4_FAULT_RX_ERROR;
+    if (c->ref_error) f |= D4_FAULT_REF_ERROR;
     return f;
 }
 
@@ -57,11 +59,25 @@ static void send_state(d4_core_t *c, uint8_t reply, uint32_t now_us) {
     queue(c, D4_MSG_STATE, p, (uint8_t)D4_LEN_STATE);
 }
 
-static void zero_outputs(d4_core_t *c) {
-    for (unsigned i = 0; i < D4_N_JOINTS; i++) c->torque[i] = 0.0f;
+static void clear_buffer(d4_core_t *c) {
+    for (unsigned k = 0; k < D4_REF_DEPTH; k++) c->ref[k].index = D4_REF_EMPTY;
+    c->ref_end = 0;
+    c->run_tick = 0;
+    c->have_ref = 0;
+}
+
+static void zero_outputs(d4_core_t *c) { /* also ends a run: the law never outlives ENABLED */
+    for (unsigned i = 0; i < D4_N_JOINTS; i++) {
+        c->torque[i] = 0.0f;
+        c->residual[i] = 0.0f;
+    }
     c->clamped = 0;
     c->armed = 0;
     c->recovery = 0;
+    if (c->running) clear_buffer(c);
+    c->running = 0;
+    c->dry = 0;
+    c->ramp = 0;
 }
 
 static void enter(d4_core_t *c, uint8_t state) { /* FAULT or ESTOP: outputs 0, SON off */
@@ -90,6 +106,7 @@ int d4_core_init(d4_core_t *c, const d4_config_t *cfg) {
     c->cfg = *cfg;
     d4_parser_init(&c->parser);
     c->state = D4_STATE_IDLE;
+    clear_buffer(c);
     return 0;
 }
 
@@ -175,6 +192,10 @@ static void on_disable(d4_core_t *c, uint32_t now_us) {
 }
 
 static void on_torque(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
+    if (c->state == D4_STATE_ENABLED && c->running) { /* the law owns the outputs */
+        send_state(c, D4_REPLY_REFUSED_STATE, now_us);
+        return;
+    }
     if (c->state != D4_STATE_ENABLED) {
         int idle = c->state == D4_STATE_IDLE || c->state == D4_STATE_DISABLED;
         send_state(c, idle ? D4_REPLY_REFUSED_STATE : D4_REPLY_REFUSED_FAULT, now_us);
@@ -239,6 +260,163 @@ static void on_estop_clear(d4_core_t *c, uint32_t now_us) {
     send_state(c, reply, now_us);
 }
 
+/* ---- the on-board law (section 16) ----------------------------------------------------- */
+static void on_law(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
+    uint8_t reply = D4_REPLY_OK;
+    if (c->state == D4_STATE_IDLE || (c->state == D4_STATE_ENABLED && c->running)) {
+        reply = D4_REPLY_REFUSED_STATE;
+    } else if (c->state == D4_STATE_FAULT || c->state == D4_STATE_ESTOP) {
+        reply = D4_REPLY_REFUSED_FAULT;
+    } else {
+        d4_law_t law;
+        law.law = f->payload[0];
+        law.time_unit = d4_get_f32(f->payload + 1);
+        law.boundary_layer = d4_get_f32(f->payload + 5);
+        for (unsigned p = 0; p < 4; p++)
+            for (unsigned j = 0; j < 4; j++) law.gain[p][j] = d4_get_f32(f->payload + 9 + 16 * p + 4 * j);
+        if (d4_law_check(&law, c->cfg.full_scale_volts) != 0) {
+            reply = D4_REPLY_BAD_VALUE; /* refused, nothing changed, no fault */
+        } else {
+            c->law = law;
+            memset(&c->law_state, 0, sizeof c->law_state);
+            clear_buffer(c);
+        }
+    }
+    send_state(c, reply, now_us);
+}
+
+static int all_finite(const uint8_t *p, unsigned n) {
+    for (unsigned k = 0; k < n; k++)
+        if (!is_finite(d4_get_f32(p + 4 * k))) return 0;
+    return 1;
+}
+
+static void on_reference(d4_core_t *c, const d4_frame_t *f) {
+    uint32_t index = d4_get_u32(f->payload);
+    uint32_t ahead = index - c->run_tick; /* wraps to a huge number for a late sample */
+    if (c->state != D4_STATE_ENABLED || c->law.law == D4_LAW_NONE || ahead >= D4_REF_DEPTH ||
+        !all_finite(f->payload + 4, 12)) {
+        c->ref_error = 1;
+        c->ref_rejected++;
+        return;
+    }
+    d4_ref_t *r = &c->ref[index % D4_REF_DEPTH];
+    r->index = index;
+    for (unsigned i = 0; i < 4; i++) {
+        r->q[i] = d4_get_f32(f->payload + 4 + 4 * i);
+        r->dq[i] = d4_get_f32(f->payload + 20 + 4 * i);
+        r->ddq[i] = d4_get_f32(f->payload + 36 + 4 * i);
+    }
+    if (index + 1u > c->ref_end) c->ref_end = index + 1u;
+}
+
+static void on_residual(d4_core_t *c, const d4_frame_t *f) {
+    if (c->state != D4_STATE_ENABLED || c->law.law == D4_LAW_NONE || !all_finite(f->payload, 4)) {
+        c->ref_error = 1;
+        c->ref_rejected++;
+        return;
+    }
+    const float lim = c->cfg.torque_limit;
+    for (unsigned i = 0; i < 4; i++) {
+        float t = d4_get_f32(f->payload + 4 * i);
+        c->residual[i] = t > lim ? lim : (t < -lim ? -lim : t);
+    }
+}
+
+static void on_run(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
+    uint8_t reply = D4_REPLY_OK;
+    uint8_t run = f->payload[0];
+    uint16_t every = d4_get_u16(f->payload + 1), hold = d4_get_u16(f->payload + 3);
+    uint16_t ramp = d4_get_u16(f->payload + 5);
+    if (run == 0) {
+        if (c->state == D4_STATE_ENABLED && c->running) {
+            zero_outputs(c);
+            clear_buffer(c);
+        }
+    } else if (c->state != D4_STATE_ENABLED) {
+        reply = c->state == D4_STATE_FAULT || c->state == D4_STATE_ESTOP ? D4_REPLY_REFUSED_FAULT
+                                                                          : D4_REPLY_REFUSED_STATE;
+    } else if (c->running || c->law.law == D4_LAW_NONE || c->ref[0].index != 0u) {
+        reply = D4_REPLY_REFUSED_STATE; /* a run starts with a law and its first sample */
+    } else if (run != 1 || every < 1 || ramp < 1) {
+        reply = D4_REPLY_BAD_VALUE;
+    } else {
+        c->running = 1;
+        c->armed = 0; /* no TORQUE stream: the buffer is the supervision */
+        c->report_every = every;
+        c->hold_periods = hold;
+        c->ramp_periods = ramp;
+        c->dry = c->ramp = 0;
+        memset(&c->law_state, 0, sizeof c->law_state);
+    }
+    send_state(c, reply, now_us);
+}
+
+static void send_report(d4_core_t *c, uint32_t tick, uint32_t now_us) {
+    uint8_t p[D4_LEN_REPORT];
+    uint32_t left = c->ref_end > tick + 1u ? c->ref_end - (tick + 1u) : 0u; /* still buffered */
+    d4_put_u32(p + 0, now_us);
+    d4_put_u32(p + 4, tick);
+    d4_put_u16(p + 8, (uint16_t)left);
+    p[10] = c->state;
+    d4_put_u32(p + 11, d4_core_flags(c));
+    for (unsigned i = 0; i < D4_N_JOINTS; i++) {
+        d4_put_u32(p + 15 + 4 * i, (uint32_t)c->counts[i]);
+        d4_put_f32(p + 31 + 4 * i, c->dq[i]);
+        d4_put_f32(p + 47 + 4 * i, c->torque[i]);
+    }
+    c->ref_error = 0;
+    queue(c, D4_MSG_REPORT, p, (uint8_t)D4_LEN_REPORT);
+}
+
+/* One tick of the run: take this tick's sample (or hold the last one), the law, the ramp. */
+static void run_tick(d4_core_t *c, uint32_t now_us) {
+    const d4_config_t *cfg = &c->cfg;
+    const uint32_t tick = c->run_tick;
+    d4_ref_t *r = &c->ref[tick % D4_REF_DEPTH];
+    if (r->index == tick && c->ramp == 0) {
+        c->last = *r;
+        c->have_ref = 1;
+        c->dry = 0;
+    } else {
+        c->dry++;
+    }
+    r->index = D4_REF_EMPTY;
+    float factor = 1.0f;
+    if (c->dry > c->hold_periods || !c->have_ref) {
+        c->ramp++;
+        if (c->ramp == 1) c->underruns++;
+        if (c->ramp >= c->ramp_periods || !c->have_ref) {
+            trip(c, D4_FAULT_BUFFER_UNDERRUN);
+            return;
+        }
+        factor = 1.0f - (float)c->ramp / (float)c->ramp_periods;
+    }
+    float q[4], u[4];
+    for (unsigned i = 0; i < 4; i++) q[i] = (float)c->counts[i] * cfg->resolution;
+    d4_law_step(&c->law, &c->law_state, q, c->dq, c->last.q, c->last.dq, c->last.ddq, cfg->dt, u);
+    const float lim = cfg->torque_limit, fsv = cfg->full_scale_volts;
+    uint8_t clamped = 0;
+    for (unsigned i = 0; i < 4; i++) {
+        float v = u[i] > fsv ? fsv : (u[i] < -fsv ? -fsv : u[i]);
+        float t = v * cfg->nm_per_volt + c->residual[i];
+        if (t > lim) {
+            t = lim;
+            clamped = 1;
+        } else if (t < -lim) {
+            t = -lim;
+            clamped = 1;
+        }
+        if ((c->recovery & (1u << i)) && ((c->counts[i] > cfg->hard_upper[i] && t > 0.0f) ||
+                                          (c->counts[i] < cfg->hard_lower[i] && t < 0.0f)))
+            t = 0.0f;
+        c->torque[i] = t * factor;
+    }
+    c->clamped = clamped;
+    if (tick % c->report_every == 0u) send_report(c, tick, now_us);
+    c->run_tick = tick + 1u;
+}
+
 static void on_frame(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     c->last_rx_seq = f->seq;
     c->frames_rx++;
@@ -250,6 +428,10 @@ static void on_frame(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     case D4_MSG_HEARTBEAT: send_state(c, D4_REPLY_OK, now_us); break; /* never feeds the watchdog */
     case D4_MSG_ESTOP: on_estop(c, f, now_us); break;
     case D4_MSG_ESTOP_CLEAR: on_estop_clear(c, now_us); break;
+    case D4_MSG_LAW: on_law(c, f, now_us); break;
+    case D4_MSG_REFERENCE: on_reference(c, f); break; /* not answered */
+    case D4_MSG_RESIDUAL: on_residual(c, f); break;   /* not answered */
+    case D4_MSG_RUN: on_run(c, f, now_us); break;
     default: break; /* the parser accepts host types only */
     }
 }
@@ -323,6 +505,7 @@ void d4_core_tick(d4_core_t *c, uint32_t now_us, const int32_t timer[4], uint32_
             trip(c, D4_FAULT_WATCHDOG);
         }
     }
+    if (c->state == D4_STATE_ENABLED && c->running) run_tick(c, now_us);
     /* at most one EVENT per tick, when the MCU changed its state or latched a flag itself */
     if (c->state != state0 || c->faults != faults0) send_state(c, D4_REPLY_EVENT, now_us);
 }

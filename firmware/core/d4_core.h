@@ -12,6 +12,7 @@
 #include <stdint.h>
 
 #include "d4_frame.h"
+#include "d4_law.h"
 #include "d4_proto.h"
 
 /* Firmware constants. All four-element arrays are per joint. The layout is plain 32-bit fields
@@ -31,7 +32,19 @@ typedef struct {
     float hard_velocity;           /* rad/s, OVERSPEED above it */
     float velocity_scale;          /* rad/s per timer count per period: 2 pi / cpr / T */
     float velocity_alpha;          /* first-order filter of the differenced velocity; 1: none */
+    float full_scale_volts;        /* the law's u saturates here (command_full_scale_volts) */
+    float nm_per_volt;             /* command_full_scale_torque / command_full_scale_volts */
+    float dt;                      /* control period, s (the laws' integration step) */
+    float resolution;              /* rad per wire count: 2 pi / 2^encoder_bits */
 } d4_config_t;
+
+#define D4_REF_DEPTH 256u          /* reference samples the MCU holds: 256 ms at 1 kHz */
+#define D4_REF_EMPTY 0xFFFFFFFFu
+
+typedef struct {
+    uint32_t index;                /* run tick this sample is for; D4_REF_EMPTY: none */
+    float q[4], dq[4], ddq[4];     /* rad, rad/s, rad/s^2 */
+} d4_ref_t;
 
 #define D4_TX_MAX 1024u
 
@@ -58,6 +71,21 @@ typedef struct {
     int32_t counts[4];      /* wire counts */
     float dq[4];            /* rad/s */
     float torque[4];        /* N*m output to the drives; 0 unless ENABLED */
+    /* the on-board law (section 16) */
+    d4_law_t law;
+    d4_law_state_t law_state;
+    uint8_t running;
+    uint8_t ref_error;      /* a REFERENCE or RESIDUAL was refused since the last REPORT */
+    uint8_t have_ref;
+    uint16_t report_every, hold_periods, ramp_periods;
+    uint32_t run_tick;      /* the next tick's index in the run */
+    uint32_t ref_end;       /* highest stored index + 1 */
+    uint32_t dry;           /* ticks since the buffer ran dry */
+    uint32_t ramp;          /* ticks into the ramp to zero */
+    uint32_t ref_rejected, underruns;
+    float residual[4];
+    d4_ref_t last;          /* the sample in use (held while the buffer is dry) */
+    d4_ref_t ref[D4_REF_DEPTH];
     /* counters */
     uint32_t rx_bad_frames;
     uint32_t frames_rx;

@@ -25,6 +25,10 @@ int d4_host_payload_len(uint8_t type) {
     case D4_MSG_HEARTBEAT: return (int)D4_LEN_HEARTBEAT;
     case D4_MSG_ESTOP: return (int)D4_LEN_ESTOP;
     case D4_MSG_ESTOP_CLEAR: return (int)D4_LEN_ESTOP_CLEAR;
+    case D4_MSG_LAW: return (int)D4_LEN_LAW;
+    case D4_MSG_REFERENCE: return (int)D4_LEN_REFERENCE;
+    case D4_MSG_RESIDUAL: return (int)D4_LEN_RESIDUAL;
+    case D4_MSG_RUN: return (int)D4_LEN_RUN;
     default: return -1;
     }
 }

@@ -8,14 +8,14 @@
 
 #include <stdint.h>
 
-#define D4_PROTOCOL_VERSION 2u
-#define D4_SCHEMA_HASH 0x4E52612Au
+#define D4_PROTOCOL_VERSION 3u
+#define D4_SCHEMA_HASH 0x855017F9u
 
 #define D4_SYNC0 0xA5u
 #define D4_SYNC1 0x5Au
 #define D4_HEADER_SIZE 6u   /* SYNC0 SYNC1 LEN TYPE SEQ(u16) */
 #define D4_OVERHEAD 10u     /* header + CRC32 */
-#define D4_MAX_PAYLOAD 64u
+#define D4_MAX_PAYLOAD 128u
 #define D4_MAX_FRAME (D4_MAX_PAYLOAD + D4_OVERHEAD)
 #define D4_N_JOINTS 4u
 
@@ -27,8 +27,13 @@
 #define D4_MSG_HEARTBEAT 0x05u
 #define D4_MSG_ESTOP 0x06u
 #define D4_MSG_ESTOP_CLEAR 0x07u
+#define D4_MSG_LAW 0x08u
+#define D4_MSG_REFERENCE 0x09u
+#define D4_MSG_RESIDUAL 0x0Au
+#define D4_MSG_RUN 0x0Bu
 #define D4_MSG_HELLO_ACK 0x81u
 #define D4_MSG_STATE 0x82u
+#define D4_MSG_REPORT 0x83u
 
 /* payload sizes (bytes), fixed per type */
 #define D4_LEN_HELLO 10u
@@ -38,8 +43,13 @@
 #define D4_LEN_HEARTBEAT 0u
 #define D4_LEN_ESTOP 1u
 #define D4_LEN_ESTOP_CLEAR 0u
+#define D4_LEN_LAW 73u
+#define D4_LEN_REFERENCE 52u
+#define D4_LEN_RESIDUAL 16u
+#define D4_LEN_RUN 7u
 #define D4_LEN_HELLO_ACK 30u
 #define D4_LEN_STATE 62u
+#define D4_LEN_REPORT 63u
 
 /* MCU states */
 #define D4_STATE_IDLE 0u
@@ -72,13 +82,16 @@
 #define D4_FAULT_DRIVE_ALARM_1 (1u << 8) /* bits 8..11: joints 1..4 */
 #define D4_FAULT_PLANT (1u << 12)        /* emulator only */
 #define D4_FAULT_LIMIT_RECOVERY (1u << 13) /* live */
-#define D4_FAULT_RX_ERROR (1u << 16)     /* live */
+#define D4_FAULT_BUFFER_UNDERRUN (1u << 14)
+#define D4_FAULT_UNDERRUN_HOLD (1u << 15)  /* live */
+#define D4_FAULT_RX_ERROR (1u << 16)       /* live */
+#define D4_FAULT_REF_ERROR (1u << 17)      /* live */
 
 #define D4_DRIVE_ALARMS (0xFu << 8)
 #define D4_ESTOP_FAULTS (D4_FAULT_ESTOP_HOST | D4_FAULT_ESTOP_BUTTON)
 #define D4_LATCHED_FAULTS                                                                      \
     (D4_FAULT_WATCHDOG | D4_FAULT_BAD_COMMAND | D4_FAULT_JOINT_LIMIT | D4_FAULT_OVERSPEED |    \
-     D4_FAULT_ENCODER | D4_DRIVE_ALARMS | D4_FAULT_PLANT)
+     D4_FAULT_ENCODER | D4_DRIVE_ALARMS | D4_FAULT_PLANT | D4_FAULT_BUFFER_UNDERRUN)
 
 /* board inputs sampled at the tick (bitfield passed to d4_tick) */
 #define D4_IN_ESTOP (1u << 0)        /* e-stop button pressed */
