@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from delta4_env.description import load
+from delta4_env.disturbances import make_plant
 from delta4_env.rig import GROUPS, PARAMETERS, RigError, RigModel
 
 DESC = load()
@@ -18,10 +19,13 @@ def test_every_parameter_has_a_range_a_unit_group_and_a_source():
 
 
 def test_groups_switch_their_sources_off():
-    rig = RigModel({"coulomb": 0.1, "loop_delay": 5e-4, "tool_mass": 0.05})
+    rig = RigModel({"coulomb": 0.1, "loop_delay": 5e-4, "tool_mass": 0.05, "link_mass_scale": 1.25})
     on = rig.disturbances(DESC)
     assert on.coulomb == (0.1,) * 4 and on.loop_delay == 5e-4
-    assert rig.description(DESC).payload_mass == pytest.approx(DESC.payload_mass + 0.05)
+    assert on.payload_mass == 0.05 and on.link_mass_error == pytest.approx(0.25)
+    plant = make_plant(DESC, on).description
+    assert plant.upper_arm_mass == pytest.approx(1.25 * DESC.upper_arm_mass)
+    assert plant.payload_mass == pytest.approx(DESC.payload_mass + 0.05)
     off = rig.only(["encoder"])
     assert off.disturbances(DESC).coulomb == (0.0,) * 4 and off.disturbances(DESC).loop_delay == 0
     assert off.description(DESC) is DESC
@@ -39,7 +43,7 @@ def test_the_offset_is_given_in_volts_and_applied_in_newton_metres():
     [
         ({"coulomb": 1.0}, "outside"),
         ({"nosuch": 1.0}, "unknown rig parameter"),
-        ({"rod_mass": (0.02, 0.03)}, "one value"),
+        ({"tool_mass": (0.02, 0.03)}, "one value"),
         ({"drive_gain": float("nan")}, "finite"),
     ],
 )
@@ -60,6 +64,7 @@ def test_a_rig_file_round_trips_and_errors_name_the_file(tmp_path):
         RigModel.from_toml(bad)
 
 
+@pytest.mark.slow  # ~12 s: the batch loops compile per process
 def test_the_batched_path_runs_the_drive_chain_like_the_env():
     """A rig with every drive-chain source on (fractional delay, lag, per-drive gain and
     offset) plus ripple and encoder: the batched analytic episodes equal the single-env ones

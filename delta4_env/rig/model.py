@@ -4,9 +4,11 @@ A rig model is a value for every parameter of :data:`delta4_env.rig.parameters.P
 a set of groups that are switched on; a group that is off takes its ideal value (masses: the
 robot description's; mapping: the description's; timing: none; encoder: exact angles and
 velocities; friction, ripple: none; tolerance: exact drives). It becomes what every backend
-takes: a robot description (masses, tool, command mapping) and a
-:class:`~delta4_env.disturbances.Disturbances` set (friction, ripple, encoder, drive chain), so
-the same rig runs on PyBullet, MuJoCo and the analytic model alike.
+takes: a robot description (the command mapping, which the controllers also read) and a
+:class:`~delta4_env.disturbances.Disturbances` set (the plant's masses as a relative error of
+the description's and a tool as payload, friction, ripple, encoder, drive chain), so the same
+rig runs on PyBullet, MuJoCo and the analytic model alike, and every part of it but the mapping
+is an ordinary disturbance preset (:func:`delta4_env.disturbances.preset`).
 """
 
 from __future__ import annotations
@@ -81,28 +83,25 @@ class RigModel:
 
     # ---- what the backends take ---------------------------------------------------------------
     def description(self, base: RobotDescription) -> RobotDescription:
-        """``base`` with the rig's masses, tool and command mapping (where switched on)."""
-        changes: dict[str, float] = {}
-        if self._on("masses"):
-            v = self.values
-            changes.update(
-                upper_arm_mass=v["upper_arm_mass"],
-                rod_mass=v["rod_mass"],
-                platform_half_mass=v["platform_half_mass"],
-                payload_mass=base.payload_mass + v["tool_mass"],
-            )
-        if self._on("mapping"):
-            changes["command_full_scale_torque"] = self.values["torque_at_full_scale"]
-        return base.with_changes(**changes) if changes else base
+        """``base`` with the rig's command mapping (where switched on): the one part of a rig
+        the controllers see (their volts become N m through it)."""
+        if not self._on("mapping"):
+            return base
+        return base.with_changes(command_full_scale_torque=self.values["torque_at_full_scale"])
 
     def newton_metres_per_volt(self, base: RobotDescription) -> float:
         d = self.description(base)
         return d.command_full_scale_torque / d.command_full_scale_volts
 
     def disturbances(self, base: RobotDescription) -> Disturbances:
-        """The friction, ripple, encoder and drive-chain part of the rig."""
+        """The plant's masses and tool, friction, ripple, encoder and drive chain.
+
+        Masses: ``link_mass_scale`` becomes ``link_mass_error`` (plant vs the description), the
+        tool ``payload_mass`` at the platform centre."""
         v = self.values
         kw: dict[str, Any] = {}
+        if self._on("masses"):
+            kw.update(link_mass_error=v["link_mass_scale"] - 1.0, payload_mass=v["tool_mass"])
         if self._on("friction"):
             kw.update(coulomb=v["coulomb"], viscous=v["viscous"], breakaway=v["breakaway"])
         if self._on("ripple") and any(v["ripple_amplitude"]):

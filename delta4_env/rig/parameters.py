@@ -76,31 +76,18 @@ class RigParameter:
 PARAMETERS: tuple[RigParameter, ...] = (
     # ---- masses and inertias [paper: materials; geometry: sizes] -------------------------------
     RigParameter(
-        "upper_arm_mass",
+        "link_mass_scale",
         "masses",
-        0.25,
-        0.12,
-        0.45,
-        "kg",
-        "[geometry] 0.30 m aluminium bar, hollow 20 mm to solid 25 mm, with its hub",
-    ),
-    RigParameter(
-        "rod_mass",
-        "masses",
-        0.030,
-        0.015,
-        0.060,
-        "kg",
-        "[geometry] 0.55 m carbon tube of 6-10 mm with two ball-joint ends",
-    ),
-    RigParameter(
-        "platform_half_mass",
-        "masses",
-        0.08,
-        0.04,
-        0.20,
-        "kg",
-        "[paper] plastic platform; [geometry] a printed half of 80 mm radius",
+        1.0,
+        0.5,
+        1.8,
+        "",
+        "[geometry] one factor on the description's link masses (upper arm 0.25 kg, rod 0.03 kg, "
+        "platform half 0.08 kg; the rotor inertia is the datasheet's); each part's own range: "
+        "upper arm 0.12-0.45 kg (a 0.30 m aluminium bar, hollow 20 mm to solid 25 mm, with its "
+        "hub), rod 0.015-0.06 kg (a 0.55 m carbon tube of 6-10 mm with two ball-joint ends), "
+        "platform half 0.04-0.20 kg (a printed half of 80 mm radius); their common span is "
+        "x0.5-x1.8. The RMSEs see the gravity load, not its split between the parts",
     ),
     RigParameter(
         "tool_mass",
@@ -149,10 +136,11 @@ PARAMETERS: tuple[RigParameter, ...] = (
         "encoder",
         16000.0,
         4000.0,
-        65536.0,
+        262144.0,
         "counts/rev",
-        "[MR-JE-A] PA15 default 4000 pulses/rev, x4 decoding in a timer = 16000; the range "
-        "covers x1 decoding to a 16-bit setting",
+        "[MR-JE-A] PA15 default 4000 pulses/rev, x4 decoding in a timer = 16000 [F407]; the "
+        "range: PA15 = 1000 with x4 (or 4000 counted on one edge) up to PA15's maximum 65535 "
+        "with x4",
         log_scale=True,
     ),
     # ---- joint friction [servo; HG-KN43 bearings, the arm's bearings and ball joints] ---------
