@@ -184,12 +184,16 @@ def search_common(stored: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _searcher(space: list[cal.Dim], seed: int) -> Any:
+def _searcher(space: list[cal.Dim], seed: int, trials: int) -> Any:
+    """Multivariate TPE (the parameters interact: masses and mapping set the stiffness margin),
+    seeded, its first 10 % of the trials (at least 10) random; the nominal rig first."""
     import optuna
     from ray.tune.search.optuna import OptunaSearch
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True)
+    sampler = optuna.samplers.TPESampler(
+        seed=seed, multivariate=True, n_startup_trials=max(10, trials // 10)
+    )
     return OptunaSearch(sampler=sampler, points_to_evaluate=[cal.nominal_point(space)])
 
 
@@ -221,10 +225,11 @@ def run(
             d.key: (tune.loguniform if d.log else tune.uniform)(d.low, d.high) for d in space
         }
         param_space["common"] = common
+        searcher = _searcher(space, stored["seed"], stored["trials"])
         search = engine.run_trials(
             KIND, search_trial, param_space, stored["trials"], out, workers=workers,
-            resume=resume, progress=progress, search_alg=_searcher(space, stored["seed"]),
-            metric="objective", mode="min", num_samples=stored["trials"],
+            resume=resume, progress=progress, search_alg=searcher, metric="objective",
+            mode="min", num_samples=stored["trials"],
         )  # fmt: skip
         if search.errors:
             raise engine.StudyError(

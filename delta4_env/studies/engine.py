@@ -85,6 +85,8 @@ def _quiet_ray() -> None:
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     for name in ("ray", "ray.tune", "ray.train", "ray.air"):
         logging.getLogger(name).setLevel(logging.WARNING)
+    # "Could not fetch metrics ...": results come from the trials' metrics, not result.json
+    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
 
 
 def connect(
@@ -105,6 +107,7 @@ def connect(
     if address is None:
         cpus = num_cpus or os.cpu_count() or 1
         ray.init(
+            address="local",  # always a new embedded Ray, never a cluster left by `ray start`
             num_cpus=cpus,
             include_dashboard=False,
             log_to_driver=False,
@@ -131,7 +134,8 @@ def connect(
     if t.is_alive():
         raise StudyError(
             f"--address {address}: something answers but no Ray cluster joined within "
-            f"{timeout_s:g} s (is it a Ray head's GCS port, same Ray version?)"
+            f"{timeout_s:g} s (a Ray head's port? the same Ray version? with token auth: "
+            "RAY_AUTH_MODE=token and the cluster's ~/.ray/auth_token)"
         )
     if "error" in box:
         first = str(box["error"]).strip().splitlines()[0] if str(box["error"]).strip() else ""
@@ -365,7 +369,11 @@ def run_trials(
     ran: set[int] = set()
     if resume:
         try:
-            tuner = tune.Tuner.restore(str(path), trainable=resources, resume_errored=True)
+            # the param space again: a grid generated lazily (more trials than Tune creates at
+            # once) otherwise restores trials without their configuration (ray 2.60)
+            tuner = tune.Tuner.restore(
+                str(path), trainable=resources, resume_errored=True, param_space=param_space
+            )
         except Exception as exc:
             raise StudyError(f"--resume: cannot restore {path}: {exc}") from None
         # callbacks are restored with the run config: re-create them for this session

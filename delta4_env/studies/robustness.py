@@ -83,16 +83,16 @@ def auto_chunk(samples: int, slots: int) -> int:
 
 # ---- the trial (runs in a Ray worker) ------------------------------------------------------
 def jobs(config: dict[str, Any]) -> list[dict[str, Any]]:
-    """The grid: main chunks, then re-check chunks on PyBullet."""
+    """The grid: re-check scenarios on PyBullet first, one per trial (they are the slow ones,
+    started early they overlap the batched chunks), then the main chunks."""
     out = [
+        {"scenarios": [i, i + 1], "backend": RECHECK_BACKEND, "recheck": True}
+        for i in range(config["recheck"])
+    ]
+    out += [
         {"scenarios": [r.start, r.stop], "backend": config["backend"], "recheck": False}
         for r in scenarios.chunks(config["samples"], config["chunk"])
     ]
-    if config["recheck"]:
-        out += [
-            {"scenarios": [r.start, r.stop], "backend": RECHECK_BACKEND, "recheck": True}
-            for r in scenarios.chunks(config["recheck"], config["chunk"])
-        ]
     return out
 
 
