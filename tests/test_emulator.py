@@ -127,8 +127,8 @@ def _serve(kind: str, watchdog_periods: int):
 
 @pytest.fixture(params=KINDS)
 def served(request: pytest.FixtureRequest):
-    """Emulator + raw client, with a tolerant watchdog (50 ms: this box is shared and loaded)."""
-    yield from _serve(_kind_param(request), 50)
+    """Emulator + raw client, with a tolerant watchdog (200 ms: this box is shared and loaded)."""
+    yield from _serve(_kind_param(request), 200)
 
 
 @pytest.fixture(params=KINDS)
@@ -173,7 +173,7 @@ def test_plant_runs_on_the_tick_with_the_torque_held(served) -> None:
     assert client.request(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.STALE_SEQ
     client.seq += 10
     assert emu.stats().applied_torque == pytest.approx((-1.0,) * 4)
-    _wait_ticks(emu, 30)  # no more commands: the torque is held until the watchdog (50 ms)
+    _wait_ticks(emu, 30)  # no more commands: the torque is held until the watchdog (200 ms)
     st = emu.stats()
     assert st.mcu_state == S.ENABLED
     assert st.plant_steps - steps0 == pytest.approx(st.ticks - ticks0, abs=2)

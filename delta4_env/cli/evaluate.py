@@ -38,6 +38,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PATH.mp4",
         help="record the episode (real-time playback, ~30 fps; needs the video extra)",
     )
+    p.add_argument(
+        "--on-mcu",
+        action="store_true",
+        help="serial backend: run the law on the MCU at 1 kHz (pid, spid, smc, ssmc; residual: "
+        "its base law there, the residual from the host at its rate); the host streams the "
+        "reference (docs/protocol.md section 16)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
 
@@ -61,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
     env = Delta4TrackEnv(**kwargs)
     try:
         policy = make_policy(args.controller, env, args.gains)
+        if args.on_mcu:
+            from delta4_env.hardware.onboard import on_mcu_policy
+
+            policy = on_mcu_policy(policy, env.backend)
         scored = env
         if video is not None:
             from delta4_env.video import RecordEpisodeVideo

@@ -38,3 +38,21 @@ def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: floa
         error = q0 + blend * (q_target - q0) - q
         integral = np.clip(integral + error * dt, -0.01, 0.01)
         robot.step(kp * error - kd * dq + ki * integral)
+
+
+def approach_reference(
+    q0: np.ndarray, q1: np.ndarray, dt: float, speed: float, settle: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, dq, ddq) samples of a minimum-jerk joint move from ``q0`` to ``q1`` at ``speed``
+    rad/s, then ``settle`` s of holding: the start of a run of the law on the MCU, so that the
+    robot reaches the episode's first pose under the MCU's own clock."""
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    duration = max(0.2, float(np.max(np.abs(q1 - q0))) / speed)
+    t = np.arange(round((duration + settle) / dt)) * dt
+    s = np.clip(t / duration, 0.0, 1.0)[:, None]
+    blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    dblend = (30.0 * s**2 - 60.0 * s**3 + 30.0 * s**4) / duration
+    ddblend = (60.0 * s - 180.0 * s**2 + 120.0 * s**3) / duration**2
+    inside = (t < duration)[:, None]
+    gap = (q1 - q0)[None, :]
+    return q0 + blend * gap, dblend * gap * inside, ddblend * gap * inside

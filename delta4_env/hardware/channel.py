@@ -86,6 +86,11 @@ class McuChannel:
         self.mcu_bad_total = 0  # rx_bad_frames unwrapped since the channel opened
         self._mcu_bad_last: int | None = None
         self.watchdog_trips = 0
+        #: SEQ of the last TORQUE sent, and the MCU time at which an OK reply said it applied it
+        self.torque_seq: int | None = None
+        self.torque_applied_us: int | None = None
+        #: called with every valid MCU frame (the on-board run collects its REPORTs here)
+        self.on_message: Callable[[Message], None] | None = None
 
     # ---- port ------------------------------------------------------------------------------
     @property
@@ -131,13 +136,20 @@ class McuChannel:
         """Take in one valid MCU frame."""
         self.unanswered_since = None
         self.frames_received += 1
-        if msg.type != MsgType.STATE:
+        if self.on_message is not None:
+            self.on_message(msg)
+        if msg.type == MsgType.HELLO_ACK:
             return
-        if self._mcu_seq is not None:
+        if self._mcu_seq is not None:  # one SEQ counter for every MCU frame
             if not seq_newer(msg.seq, self._mcu_seq):
                 return  # an older report arriving late: keep the newer one
             self.mcu_frames_lost += ((msg.seq - self._mcu_seq) & 0xFFFF) - 1
         self._mcu_seq = msg.seq
+        if msg.type == MsgType.REPORT:  # a run's tick: state and flags (q is the run's business)
+            self.mcu_state = McuState(msg.mcu_state) if msg.mcu_state <= 4 else McuState.FAULT
+            self.fault_flags = msg.fault_flags
+            self.mcu_time_us = msg.mcu_time_us
+            return
         self.q = np.asarray(msg.counts, dtype=float) * self.resolution
         self.dq = np.asarray(msg.dq, dtype=float)
         self.tau_applied = np.asarray(msg.tau_applied, dtype=float)
@@ -151,6 +163,8 @@ class McuChannel:
             self.mcu_bad_total += (msg.rx_bad_frames - self._mcu_bad_last) & 0xFFFF
         self._mcu_bad_last = msg.rx_bad_frames
         self.mcu_rx_bad_frames = msg.rx_bad_frames
+        if msg.echo_seq == self.torque_seq and msg.reply == Reply.OK:
+            self.torque_applied_us = msg.mcu_time_us  # also when the reply came late
         if msg.reply == Reply.EVENT:
             self.events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))
             if msg.fault_flags & Fault.WATCHDOG:
@@ -282,3 +296,38 @@ class McuChannel:
             "watchdog_trips": self.watchdog_trips,
             "mcu_events": len(self.events),
         }
+
+
+class McuView:
+    """The MCU's latest report as attributes of the backend (``self._ch``: a McuChannel)."""
+
+    _ch: McuChannel
+
+    @property
+    def mcu_state(self) -> McuState:
+        return self._ch.mcu_state
+
+    @property
+    def fault_flags(self) -> int:
+        return self._ch.fault_flags
+
+    @property
+    def mcu_time_us(self) -> int:
+        return self._ch.mcu_time_us
+
+    @property
+    def mcu_events(self) -> Any:
+        """MCU-side events, a deque of (mcu_time_us, state, fault_flags), newest last."""
+        return self._ch.events
+
+    @property
+    def mcu_frames_lost(self) -> int:
+        return self._ch.mcu_frames_lost
+
+    @property
+    def _q(self) -> np.ndarray:
+        return self._ch.q
+
+    @property
+    def _dq(self) -> np.ndarray:
+        return self._ch.dq

@@ -14,6 +14,8 @@ import collections
 import dataclasses
 from typing import Any
 
+import numpy as np
+
 from delta4_env.hardware.protocol import Fault, McuState, describe_faults
 
 LIVE = Fault.TORQUE_CLAMPED | Fault.RX_ERROR | Fault.LIMIT_RECOVERY
@@ -92,6 +94,13 @@ def stop_cause(
             f"the host sent every {longest * 1e3:.1f} ms or faster and saw no bad frame "
             "(dropped bytes or latency on the link)"
         )
+    if flags & Fault.BUFFER_UNDERRUN:
+        longest = monitor.longest_period_s
+        return (
+            f"{head}: the host fell behind the law's reference buffer on the MCU: it held, "
+            f"ramped the torque to zero and stopped (the host's longest step {longest * 1e3:.0f} "
+            "ms)"
+        )
     causes = {
         Fault.JOINT_LIMIT: "a joint left the firmware's hard limits",
         Fault.OVERSPEED: "a joint exceeded the firmware's velocity limit",
@@ -128,3 +137,67 @@ def link_report(channel: Any, timing: dict[str, Any], stop: str | None) -> dict[
 
 def _ms(x: float | None) -> float | None:
     return None if x is None else round(float(x), 3)
+
+
+class LinkReporting:
+    """Timing, watchdog latency and the link object of a :class:`~.host.SerialBackend`."""
+
+    _ch: Any
+    clock: Any
+    info: Any
+    control_dt: float
+    steps: int
+    missed_replies: int
+    stop_reason: str | None
+    last_command_mcu_time_us: int | None
+    _onboard: Any
+
+    @property
+    def applied_torque(self) -> np.ndarray:
+        """What the MCU reports it outputs to the drives (N*m)."""
+        return self._ch.tau_applied.copy()
+
+    def watchdog_latency_mcu(self) -> float | None:
+        """Last command -> the MCU's watchdog trip, in s on the MCU's clock (None if no trip)."""
+        applied = self._ch.torque_applied_us
+        if applied is None:
+            return None
+        for t_us, _, flags in reversed(self._ch.events):
+            if flags & Fault.WATCHDOG:
+                return ((t_us - applied) & 0xFFFFFFFF) * 1e-6
+        return None
+
+    def timing_stats(self, watchdog_periods: int | None = None) -> dict[str, Any]:
+        """Loop timing since construction (ms): the period between commands and the round trip
+        (p50/p99/max), the lateness of each command after its boundary; ``overruns``: steps
+        entered more than 5 % of a period after their boundary (the loop re-anchors after a
+        whole missed period); ``missed_replies``: STATEs not back within ``reply_timeout``;
+        ``gaps_over_watchdog``: periods longer than ``watchdog_periods`` control periods (default:
+        the MCU's N), each of which trips the MCU's watchdog."""
+        n = watchdog_periods or (self.info.watchdog_periods if self.info else 5)
+        stats = self.clock.stats(n * self.control_dt)
+        stats.update(
+            {
+                "steps": self.steps,
+                "watchdog_periods": n,
+                "missed_replies": self.missed_replies,
+                "host_bad_frames": self._ch.parser.stats.bad_frames,
+                "mcu_bad_frames": self._ch.mcu_bad_total,
+                "mcu_frames_lost": self._ch.mcu_frames_lost,
+            }
+        )
+        return stats
+
+    def diagnostics(self) -> dict[str, Any]:
+        """The link object of ``evaluate --json``: frames each way, bad frames at either end,
+        watchdog trips, retries, the longest host period and why the run stopped (if it did)."""
+        if self._ch.frames_sent == 0:
+            return {}
+        report = link_report(self._ch, self.timing_stats(), self.stop_reason)
+        if self._onboard is not None:
+            report["onboard"] = self._onboard.counters()
+        return report
+
+    @property
+    def overruns(self) -> int:
+        return self.clock.overruns

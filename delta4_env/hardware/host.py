@@ -35,10 +35,11 @@ import numpy as np
 from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.description import RobotDescription
 from delta4_env.errors import BackendError
-from delta4_env.hardware.approach import approach
-from delta4_env.hardware.channel import McuChannel, McuInfo, reply_name
-from delta4_env.hardware.diagnostics import StepMonitor, link_report, stop_cause
+from delta4_env.hardware.approach import approach, approach_reference
+from delta4_env.hardware.channel import McuChannel, McuInfo, McuView, reply_name
+from delta4_env.hardware.diagnostics import LinkReporting, StepMonitor, stop_cause
 from delta4_env.hardware.link import LinkError
+from delta4_env.hardware.onboard import OnboardRun, OnboardSteps
 from delta4_env.hardware.protocol import (
     LATCHED_FAULTS,
     EstopReason,
@@ -71,7 +72,7 @@ class McuStoppedError(BackendError):
         self.flags = flags
 
 
-class SerialBackend(Backend):
+class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
     """The real rig (or its emulator) behind a serial port. Not thread-safe."""
 
     name = "serial"
@@ -129,6 +130,9 @@ class SerialBackend(Backend):
         #: MCU clock (us) at which the last TORQUE was applied (from its STATE reply)
         self.last_command_mcu_time_us: int | None = None
         self.monitor = StepMonitor()
+        self._onboard: OnboardRun | None = None  # set_onboard_law: the law runs on the MCU
+        self._run_k = 0
+        self._last_send: float | None = None  # perf_counter of the previous TORQUE
         self.clock = LoopClock(self.control_dt, spin, history)
         self.steps = 0
         self.missed_replies = 0
@@ -147,35 +151,17 @@ class SerialBackend(Backend):
         desc = load() if description is None else description
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
-    # ---- the MCU's latest report (McuChannel) ------------------------------------------------
-    @property
-    def mcu_state(self) -> McuState:
-        return self._ch.mcu_state
-
-    @property
-    def fault_flags(self) -> int:
-        return self._ch.fault_flags
-
-    @property
-    def mcu_time_us(self) -> int:
-        return self._ch.mcu_time_us
-
-    @property
-    def mcu_events(self) -> Any:
-        """MCU-side events, a deque of (mcu_time_us, state, fault_flags), newest last."""
-        return self._ch.events
-
-    @property
-    def mcu_frames_lost(self) -> int:
-        return self._ch.mcu_frames_lost
-
-    @property
-    def _q(self) -> np.ndarray:
-        return self._ch.q
-
-    @property
-    def _dq(self) -> np.ndarray:
-        return self._ch.dq
+    def set_onboard_law(
+        self, params: Any, lead: int = 50, hold_periods: int = 5, ramp_periods: int = 50
+    ) -> None:
+        """Run ``params`` (a :class:`~.mcu_law.LawParams`, None: the host's torques) on the MCU
+        from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
+        (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead."""
+        self._onboard = (
+            None
+            if params is None
+            else OnboardRun(self._ch, params, lead, hold_periods, ramp_periods)
+        )
 
     # ---- lifecycle -----------------------------------------------------------------------
     @property
@@ -222,7 +208,7 @@ class SerialBackend(Backend):
             )
         if st.mcu_state == McuState.FAULT:
             latched = st.fault_flags & LATCHED_FAULTS
-            if latched & ~Fault.WATCHDOG:
+            if latched & ~(Fault.WATCHDOG | Fault.BUFFER_UNDERRUN):  # idle between episodes
                 raise BackendError(
                     f"activate() refused: MCU fault latched ({describe_faults(latched)}): find "
                     "the cause, then call acknowledge_faults()"
@@ -311,7 +297,12 @@ class SerialBackend(Backend):
         q = episode.q
         if self._state == Lifecycle.ERROR:
             raise BackendError(f"reset() refused in ERROR ({self.last_error}): call reconnect()")
+        if self._onboard is not None and episode.reference is None:
+            raise BackendError("reset(): the law runs on the MCU but the episode has no reference")
         self.configure()
+        if self._onboard is not None:
+            self._reset_onboard(episode)
+            return
         was_active = self._state == Lifecycle.ACTIVE
         st = self._poll()
         if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP and not was_active:
@@ -342,6 +333,38 @@ class SerialBackend(Backend):
             self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
         self.activate()
         self.clock.restart()
+        self._last_send = None
+
+    def _reset_onboard(self, episode: Episode) -> None:
+        """Reset with the law on the MCU: enable, then one run whose reference is the move to
+        the start (at ``approach_speed``, then 0.5 s of holding) followed by the episode."""
+        run = self._onboard
+        assert run is not None and episode.reference is not None
+        if run.running:
+            run.stop(self._retry)
+        st = self._poll()
+        if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP:
+            self.clear_estop()
+            self._clear_estop_at_reset = False
+        if self._state == Lifecycle.ACTIVE and st.mcu_state != McuState.ENABLED:
+            self._state = Lifecycle.INACTIVE
+        self.activate()
+        q0 = np.asarray(episode.reference.q[0], dtype=float)
+        speed = self.approach_speed or 0.3
+        moves = approach_reference(self._ch.q.copy(), q0, self.control_dt, speed)
+        try:
+            self._report(run.start(episode.reference, self._retry, approach=moves))
+        except BaseException as exc:
+            self._fail(exc)
+            raise
+        self._run_k = 0
+        gap = np.abs(self._ch.q - q0)
+        if self.reset_tolerance is not None and np.any(gap > self.reset_tolerance):
+            raise BackendError(
+                f"reset(): the law on the MCU did not bring the joints within "
+                f"{math.degrees(self.reset_tolerance):.2f} deg of the start (off by "
+                f"{np.degrees(gap).round(2).tolist()} deg)"
+            )
 
     def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
         """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``
@@ -371,7 +394,10 @@ class SerialBackend(Backend):
                 "(call activate() or reset())"
             )
         try:
-            self._send_torque(tau)
+            if self._onboard is not None and self._onboard.running:
+                self._onboard_step(tau)
+            else:
+                self._send_torque(tau)
         except BaseException as exc:
             self._fail(exc)
             raise
@@ -388,6 +414,7 @@ class SerialBackend(Backend):
         ch = self._ch
         t_send = self.clock.wait()
         seq = ch.send(MsgType.TORQUE, tau=safe.tolist())
+        ch.torque_seq = seq
         reply = ch.await_frame(
             lambda m: m.type == MsgType.STATE and m.echo_seq == seq,
             t_send + self.reply_timeout,
@@ -407,7 +434,8 @@ class SerialBackend(Backend):
             self.clock.rtts.append(now - t_send)
             if reply.reply == Reply.OK:
                 self.last_command_mcu_time_us = reply.mcu_time_us
-        period = self.clock.periods[-1] if len(self.clock.periods) and self.steps else None
+        period = None if self._last_send is None else t_send - self._last_send
+        self._last_send = t_send
         bad_host = ch.parser.stats.bad_frames
         self.monitor.record(period, ch.mcu_bad_total, bad_host, self.missed_replies)
         if ch.mcu_state != McuState.ENABLED:
@@ -429,51 +457,10 @@ class SerialBackend(Backend):
             self._poll()
         return self._q.copy(), self._dq.copy()
 
-    @property
-    def applied_torque(self) -> np.ndarray:
-        """What the MCU reports it outputs to the drives (N*m)."""
-        return self._ch.tau_applied.copy()
-
-    def watchdog_latency_mcu(self) -> float | None:
-        """Last command -> the MCU's watchdog trip, in s on the MCU's clock (None if no trip)."""
-        if self.last_command_mcu_time_us is None:
-            return None
-        for t_us, _, flags in reversed(self.mcu_events):
-            if flags & Fault.WATCHDOG:
-                return ((t_us - self.last_command_mcu_time_us) & 0xFFFFFFFF) * 1e-6
-        return None
-
-    def timing_stats(self, watchdog_periods: int | None = None) -> dict[str, Any]:
-        """Loop timing since construction (ms): the period between commands and the round trip
-        (p50/p99/max), the lateness of each command after its boundary; ``overruns``: steps
-        entered more than 5 % of a period after their boundary (the loop re-anchors after a
-        whole missed period); ``missed_replies``: STATEs not back within ``reply_timeout``;
-        ``gaps_over_watchdog``: periods longer than ``watchdog_periods`` control periods (default:
-        the MCU's N), each of which trips the MCU's watchdog."""
-        n = watchdog_periods or (self.info.watchdog_periods if self.info else 5)
-        stats = self.clock.stats(n * self.control_dt)
-        stats.update(
-            {
-                "steps": self.steps,
-                "watchdog_periods": n,
-                "missed_replies": self.missed_replies,
-                "host_bad_frames": self._ch.parser.stats.bad_frames,
-                "mcu_bad_frames": self._ch.mcu_bad_total,
-                "mcu_frames_lost": self._ch.mcu_frames_lost,
-            }
-        )
-        return stats
-
-    def diagnostics(self) -> dict[str, Any]:
-        """The link object of ``evaluate --json``: frames each way, bad frames at either end,
-        watchdog trips, retries, the longest host period and why the run stopped (if it did)."""
-        if self._ch.frames_sent == 0:
-            return {}
-        return link_report(self._ch, self.timing_stats(), self.stop_reason)
-
-    @property
-    def overruns(self) -> int:
-        return self.clock.overruns
+    def _end_of_reference(self) -> None:
+        """The on-board run's reference is over: drives off (brakes on) until the next reset."""
+        self._command(MsgType.DISABLE)
+        self._state = Lifecycle.INACTIVE
 
     # ---- internals -----------------------------------------------------------------------
     def _require(self, state: Lifecycle, what: str) -> None:
@@ -496,8 +483,12 @@ class SerialBackend(Backend):
         with contextlib.suppress(BackendError):
             self._ch.send_estop(reason, confirm=0.02)
 
+    @property
+    def _retry(self) -> float:
+        return max(0.01, 5 * self.control_dt)
+
     def _command(self, type_: MsgType) -> Message:
-        return self._ch.command(type_, retry=max(0.01, 5 * self.control_dt))
+        return self._ch.command(type_, retry=self._retry)
 
     def _poll(self) -> Message:
         """HEARTBEAT -> a fresh STATE (never feeds the torque watchdog)."""
