@@ -264,15 +264,26 @@ def summary(
 
 
 def _paired(rows: list[dict[str, Any]], names: list[str], n: int) -> dict[str, Any]:
+    """The issue's paired keys over all scenarios (a failed episode loses), plus the same
+    restricted to the scenarios where both episodes completed, and who alone completed."""
     out = {}
     for label, (a, b) in PAIRS.items():
         if a in names and b in names:
-            out[label] = stats.paired(
-                _by_controller(rows, "tracking_rmse_deg", a, n),
-                _by_controller(rows, "tracking_rmse_deg", b, n),
-                _by_controller(rows, "sync_rmse_deg", a, n),
-                _by_controller(rows, "sync_rmse_deg", b, n),
+            ta, tb = (_by_controller(rows, "tracking_rmse_deg", x, n) for x in (a, b))
+            sa, sb = (_by_controller(rows, "sync_rmse_deg", x, n) for x in (a, b))
+            entry = stats.paired(ta, tb, sa, sb)
+            ok_a, ok_b = np.isfinite(sa), np.isfinite(sb)
+            both = ok_a & ok_b
+            done = stats.paired(ta[both], tb[both], sa[both], sb[both])
+            entry.update(
+                {
+                    "both_completed": int(both.sum()),
+                    "only_first_completed": int((ok_a & ~ok_b).sum()),
+                    "only_second_completed": int((ok_b & ~ok_a).sum()),
+                    "completed": {k: done[k] for k in done if k != "n"},
+                }
             )
+            out[label] = entry
     return out
 
 
