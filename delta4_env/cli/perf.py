@@ -246,6 +246,8 @@ def measure(
 
     if steps < 100:
         raise ValueError(f"--steps must be >= 100, got {steps}")
+    if steps > 10_000_000:  # ~1 h of measurement at a few thousand steps/s
+        raise ValueError(f"--steps must be <= 10000000 (hours of measurement), got {steps}")
     env = Delta4TrackEnv(backend=backend, disturbance=disturbance, description=description)
     try:
         rates = _rates(env, steps)
