@@ -271,7 +271,17 @@ class ResidualPolicy:
             raise TypeError(f"unknown residual option(s): {', '.join(sorted(unknown))}")
         description = load_description() if description is None else description
         meta = read_metadata(path)
-        trained_hz = float(meta.get("control_hz", 1000.0))
+        raw_hz = meta.get("control_hz", 1000.0)
+        try:
+            trained_hz = float(raw_hz)
+        except (TypeError, ValueError):
+            trained_hz = math.nan
+        if not (math.isfinite(trained_hz) and trained_hz > 0):
+            raise ResidualModelError(
+                path,
+                f"metadata {metadata_path(path).name}: control_hz must be a positive number, "
+                f"got {raw_hz!r}",
+            )
         if not math.isclose(1.0 / dt, trained_hz, rel_tol=1e-6):
             raise ResidualModelError(
                 path, f"trained at {trained_hz:g} Hz, the env runs at {1.0 / dt:g} Hz"

@@ -121,7 +121,10 @@ def execute(
     progress: Callable[[Task, EpisodeResult], None] | None = None,
 ) -> list[tuple[Task, EpisodeResult]]:
     """Run tasks over ``workers`` processes (default: the CPU count), in completion order."""
-    workers = workers or os.cpu_count() or 1
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     out: list[tuple[Task, EpisodeResult]] = []
     if workers == 1:
         for task in tasks:

@@ -238,6 +238,8 @@ def load(path: str | Path | None = None) -> RobotDescription:
         else:
             source = str(path)
             text = Path(path).read_text()
+    except IsADirectoryError:
+        raise DescriptionError(f"robot description {path} is a directory, not a file") from None
     except OSError as exc:
         raise DescriptionError(f"cannot read robot description {path}: {exc.strerror}") from None
     except UnicodeDecodeError:
@@ -246,4 +248,9 @@ def load(path: str | Path | None = None) -> RobotDescription:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DescriptionError(f"malformed robot description {source}: {exc}") from None
-    return from_dict(data)
+    try:
+        return from_dict(data)
+    except DescriptionError as exc:  # name the file with the field
+        raise DescriptionError(f"robot description {source}: {exc}") from None
+    except (TypeError, ValueError) as exc:  # a value of a type no check expected
+        raise DescriptionError(f"robot description {source}: invalid value ({exc})") from None

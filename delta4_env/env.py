@@ -19,8 +19,10 @@ that depends only on the episode is prepared at reset.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
+import pickle
 from typing import Any
 
 import gymnasium as gym
@@ -75,6 +77,24 @@ class Delta4Env(gym.Env):
         **task_options: Any,
     ) -> None:
         super().__init__()
+        # the constructor's arguments: a copy (deepcopy, pickle) is built from them
+        self._spec: dict[str, Any] = {
+            "task": task,
+            "control_hz": control_hz,
+            "substeps": substeps,
+            "backend": backend,
+            "disturbance": disturbance,
+            "fault": fault,
+            "payload": payload,
+            "description": description,
+            "max_closure_error": max_closure_error,
+            "render_mode": render_mode,
+            "render_size": render_size,
+            "backend_options": backend_options,
+            **task_options,
+        }
+        self._episode: dict[str, Any] | None = None  # how the current episode was reset
+        self._actions: list[np.ndarray] = []  # every valid action since (clipped, float64)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"unknown render_mode {render_mode!r}: use one of {self.metadata['render_modes']}"
@@ -96,6 +116,7 @@ class Delta4Env(gym.Env):
             self.description = description
         else:
             self.description = description_mod.load(description)
+        self._spec["description"] = self.description  # immutable: no file read for a copy
         self.task: Task = make_task(task, self.description, self.dt, **task_options)
         base = dist_mod.preset(disturbance)
         self.disturbances = base.with_fault(fault if fault is not None else base.fault)
@@ -182,6 +203,17 @@ class Delta4Env(gym.Env):
         super().reset(seed=seed)
         if self._closed:
             raise RuntimeError("reset() called on a closed delta4 environment")
+        self._episode = {
+            "seed": seed,
+            "options": options,
+            "rng": self.np_random.bit_generator.state,
+            "np_random_seed": self._np_random_seed,
+        }
+        self._actions = []
+        return self._start(seed)
+
+    def _start(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Everything of :meth:`reset` after seeding (a copy replays it from a saved RNG)."""
         ref = self.task.reset(self.np_random)
         plant = self.plant
         if self.disturbances.ripple_phase is None and any(plant.ripple_amplitude):
@@ -246,6 +278,7 @@ class Delta4Env(gym.Env):
         )
         if status == STATUS_NONFINITE:
             raise ValueError(f"action must be finite, got {a.tolist()}")
+        self._actions.append(clipped)  # a fresh array: what a copy replays
         backend = self.backend
         if self._drive.active:  # delay, analog gain/offset, torque lag (delta4_env.actuators)
             tau = self._drive(tau)
@@ -348,6 +381,60 @@ class Delta4Env(gym.Env):
         except RuntimeError:  # before the first reset
             return None
 
+    # ---- copies: deepcopy and pickle rebuild the env and replay its episode -------------------
+    def _copy_refused(self, what: str) -> str | None:
+        if self._closed:
+            return f"a closed delta4 environment cannot be {what}"
+        if not self.backend.simulated:
+            return (
+                f"a delta4 environment on the real robot (backend {self.backend_name!r}) cannot "
+                f"be {what}: there is one robot; create another environment for a simulation"
+            )
+        return None
+
+    def _episode_state(self) -> dict[str, Any] | None:
+        if self._episode is None:
+            return None
+        return {
+            **self._episode,
+            "actions": np.array(self._actions).reshape(-1, 4),
+            "rng_now": self.np_random.bit_generator.state,
+        }
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Delta4Env:
+        """An independent environment (its own engine) in the same state: rebuilt from the
+        constructor's arguments, reset as this episode was, and the episode's actions replayed
+        (a simulated backend is bit-for-bit repeatable from a reset). A real robot, or a closed
+        env, is a TypeError."""
+        refused = self._copy_refused("deep-copied")
+        if refused:
+            raise TypeError(refused)
+        memo[id(self.description)] = self.description  # immutable, shared
+        spec = copy.deepcopy(self._spec, memo)
+        new = _rebuild(type(self), spec, self._episode_state())
+        for key, value in self.__dict__.items():  # attributes set from outside (gym's spec)
+            if key not in new.__dict__:
+                new.__dict__[key] = copy.deepcopy(value, memo)
+        _check_same_state(self, new)
+        return new
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as its constructor arguments and its episode (reset + actions), rebuilt and
+        replayed on loading; arguments that cannot be pickled (a local function as the
+        trajectory, say) are a TypeError naming them."""
+        refused = self._copy_refused("pickled")
+        if refused:
+            raise TypeError(refused)
+        for key, value in self._spec.items():
+            try:
+                pickle.dumps(value)
+            except Exception as exc:
+                raise TypeError(
+                    f"this delta4 environment cannot be pickled: its {key} argument {value!r} "
+                    f"cannot ({exc}); pass a name or 'module:attr' instead"
+                ) from None
+        return (_rebuild, (type(self), self._spec, self._episode_state()))
+
     def close(self) -> None:
         """Release the backend. Calling it twice is a no-op."""
         if not self._closed:
@@ -377,6 +464,38 @@ class Delta4TrackEnv(Delta4Env):
             duration=duration,
             reward_weights=reward_weights,
             **options,
+        )
+
+
+def _rebuild(cls: type[Delta4Env], spec: dict[str, Any], episode: dict[str, Any] | None):
+    """A new env from constructor arguments, put into ``episode``'s state (see __deepcopy__)."""
+    env = cls.__new__(cls)
+    Delta4Env.__init__(env, **spec)
+    if episode is None:
+        return env
+    rng = np.random.Generator(getattr(np.random, episode["rng"]["bit_generator"])())
+    rng.bit_generator.state = episode["rng"]
+    env._np_random, env._np_random_seed = rng, episode["np_random_seed"]
+    env._episode = {k: episode[k] for k in ("seed", "options", "rng", "np_random_seed")}
+    env._actions = []
+    env._start(episode["seed"])
+    for action in episode["actions"]:
+        env.step(action)
+    env.np_random.bit_generator.state = episode["rng_now"]
+    return env
+
+
+def _check_same_state(a: Delta4Env, b: Delta4Env) -> None:
+    """The copy must be where the original is, bit for bit, or it is no copy."""
+    if a._episode is None:
+        return
+    qa, dqa = a.backend.joint_state()
+    qb, dqb = b.backend.joint_state()
+    if a._k != b._k or not (np.array_equal(qa, qb) and np.array_equal(dqa, dqb)):
+        b.close()
+        raise TypeError(
+            f"backend {a.backend_name!r} did not repeat the episode from its reset: this "
+            "environment cannot be copied"
         )
 
 

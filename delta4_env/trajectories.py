@@ -23,6 +23,10 @@ from delta4_env.errors import UnreachablePoseError
 
 Derivatives = tuple[np.ndarray, np.ndarray, np.ndarray]
 
+#: Most control periods in one episode's reference: 1e6 (1000 s at 1 kHz) takes ~1 GB and
+#: ~25 s to compute (measured); a longer one is refused before anything is allocated.
+MAX_EPISODE_STEPS = 1_000_000
+
 
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
@@ -144,21 +148,67 @@ BUILTINS: dict[str, Callable[[], Trajectory]] = {
 
 
 def from_callable(func: Callable[[float], Any], name: str = "custom", period: float = 10.0):
-    """Wrap a user function f(t) -> (x, y, z, theta) (m, rad) as a :class:`Trajectory`."""
+    """Wrap a user function f(t) -> (x, y, z, theta) (m, rad) as a :class:`Trajectory`.
+
+    Whatever the function does wrong (raises, returns something that is not 4 finite numbers,
+    carries a bad ``period`` or ``derivatives``) is a ValueError naming it as the user's.
+    """
     exact = getattr(func, "derivatives", None)
-    user_period = float(getattr(func, "period", period))
+    raw_period = getattr(func, "period", period)
+    try:
+        user_period = float(raw_period)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"trajectory {name!r}: its period attribute must be a number of seconds, "
+            f"got {raw_period!r}"
+        ) from None
+    if not (math.isfinite(user_period) and user_period > 0):
+        raise ValueError(
+            f"trajectory {name!r}: its period attribute must be a positive number of seconds, "
+            f"got {raw_period!r}"
+        )
+    if exact is not None and not callable(exact):
+        raise ValueError(f"trajectory {name!r}: its derivatives attribute is not callable")
+
+    def call(fn: Callable[..., Any], t: Any, what: str) -> Any:
+        try:
+            return fn(t)
+        except Exception as exc:  # the user's code: name it, never a traceback of ours
+            raise ValueError(
+                f"trajectory {name!r}: the user's {what} raised {type(exc).__name__}: {exc} "
+                f"(at t = {float(np.ravel(t)[0]):.4g} s)"
+            ) from None
+
+    def pose(ti: float) -> np.ndarray:
+        value = call(func, ti, "function")
+        try:
+            p = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            p = None
+        if p is None or p.shape != (4,):
+            raise ValueError(
+                f"trajectory {name!r}: the user's function must return 4 numbers "
+                f"(x, y, z, theta) in m and rad, got {value!r} at t = {ti:.4g} s"
+            )
+        return p
 
     def evaluate(t: np.ndarray) -> np.ndarray:
-        out = np.array([np.asarray(func(float(ti)), dtype=float) for ti in np.ravel(t)])
-        if out.ndim != 2 or out.shape[1] != 4:
-            raise ValueError(
-                f"trajectory {name!r} must return (x, y, z, theta), got shape {out.shape[1:]}"
-            )
+        out = np.array([pose(float(ti)) for ti in np.ravel(t)])
         return out.reshape((*np.shape(t), 4))
 
     def f(t: np.ndarray) -> Derivatives:
         if exact is not None:
-            return exact(t)
+            value = call(exact, t, "derivatives attribute")
+            try:
+                x, xd, xdd = (np.asarray(v, dtype=float) for v in value)
+            except (TypeError, ValueError):
+                x = None
+            if x is None or not (x.shape == xd.shape == xdd.shape == (*np.shape(t), 4)):
+                raise ValueError(
+                    f"trajectory {name!r}: its derivatives(t) must return (x, x_dot, x_ddot), "
+                    f"each of shape (len(t), 4)"
+                )
+            return x, xd, xdd
         h = 1e-3
         p = [evaluate(t + k * h) for k in (-2, -1, 0, 1, 2)]
         xd = (p[0] - 8 * p[1] + 8 * p[3] - p[4]) / (12 * h)
@@ -221,12 +271,26 @@ def joint_reference(
     Raises :class:`UnreachablePoseError` naming the first unreachable pose and its time, also
     when the reference would leave the joint limits.
     """
-    if not (duration > 0 and math.isfinite(duration)):
+    if not (isinstance(duration, int | float) and duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if duration / dt > MAX_EPISODE_STEPS + 0.5:
+        raise ValueError(
+            f"trajectory {trajectory.name!r}: duration {duration:g} s is {duration / dt:.3g} "
+            f"control steps of {dt:g} s: at most {MAX_EPISODE_STEPS:.0e} "
+            f"({MAX_EPISODE_STEPS * dt:g} s) per episode"
+        )
     n = round(duration / dt)
+    if n < 1:
+        raise ValueError(
+            f"trajectory {trajectory.name!r}: duration {duration:g} s is shorter than one "
+            f"control period ({dt:g} s)"
+        )
     t = np.arange(n + 1) * dt
     x, xd, xdd = trajectory.sample(t)
-    q = kinematics.inverse(desc, x, t)
+    try:
+        q = kinematics.inverse(desc, x, t)
+    except ValueError as exc:  # a non-finite or unreachable pose: say whose trajectory
+        raise type(exc)(f"trajectory {trajectory.name!r}: {exc}") from None
     outside = (q < desc.joint_lower) | (q > desc.joint_upper)
     if np.any(outside):
         k, arm = np.argwhere(outside)[0]

@@ -7,8 +7,10 @@ One run writes into its directory ``DIR``:
 - ``eval.csv``: one row per evaluation (agent steps, inner 1 kHz steps, wall time since the
   start of the run and the part of it spent evaluating, mean and per-joint tracking /
   synchronization RMSE in deg on the full paper circle);
-- ``checkpoints/``: periodic ``model_<steps>_steps.zip`` (+ the replay buffer of off-policy
-  algorithms), what ``--resume`` continues from;
+- ``checkpoints/step_<N>/``: every ``checkpoint_freq`` agent steps and at the end, the model,
+  replay buffer, RNG states, the envs' replay logs, config and run state, written whole or not
+  at all (:mod:`.checkpoint`); ``--resume`` continues from the newest whole one and reproduces
+  the uninterrupted run bit for bit;
 - ``final_model.zip`` + ``final_model.json`` (metadata), ``learning_curve.png``.
 
 The policy's output layer starts at zero (SAC: mean layer weights and bias = 0, so the
@@ -16,12 +18,14 @@ deterministic action tanh(0) = 0; TD3: last actor layer = 0; PPO: ``action_net``
 first evaluation is the base controller's exactly.
 
 Modules: :mod:`.envs` (training envs, the learner's reward), :mod:`.model` (the SB3 model),
-:mod:`.callbacks` (evaluation, checkpoints), :mod:`.run_dir` (CSV, checkpoints, resume),
-:mod:`.run` (:func:`train`), :mod:`.plots`.
+:mod:`.callbacks` (evaluation, checkpoint and stop boundaries), :mod:`.checkpoint` (atomic
+checkpoints), :mod:`.atomic` (whole-or-absent files), :mod:`.run_dir` (CSV, resume checks,
+saved models), :mod:`.run` (:func:`train`), :mod:`.plots`.
 """
 
 from agents.training.callbacks import evaluate_model
 from agents.training.envs import (
+    Replayable,
     TrainingReward,
     gamma_for,
     make_env_fn,
@@ -53,6 +57,7 @@ __all__ = [
     "CHECKPOINT_RE",
     "CSV_FIELDS",
     "OFF_POLICY",
+    "Replayable",
     "TrainResult",
     "TrainingReward",
     "algorithm_class",

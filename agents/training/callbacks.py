@@ -1,15 +1,24 @@
-"""Callbacks of a run: the paper's metrics every ``eval_freq`` agent steps, checkpoints."""
+"""Callbacks of a run: the paper's metrics every ``eval_freq`` agent steps, checkpoints and
+stops at iteration boundaries.
+
+Evaluations fall on multiples of ``eval_freq`` and checkpoints on multiples of
+``checkpoint_freq`` whatever step a session started from, so a resumed run evaluates and saves
+where the uninterrupted one does. A checkpoint, a ``--max-minutes`` stop and a stop asked by
+SIGINT/SIGTERM happen only at ``on_rollout_start`` (between two SB3 iterations: the last
+transition stored, its gradient step done), never in the middle of a step.
+"""
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from agents.config import TrainConfig
 from agents.residual_policy import ResidualPolicy
-from agents.training.run_dir import OFF_POLICY, _append_csv, _csv_steps, _prune_checkpoints
+from agents.training.run_dir import _append_csv, _csv_steps
 
 log = logging.getLogger(__name__)
 
@@ -26,22 +35,54 @@ def evaluate_model(model: Any, config: TrainConfig, env: Any) -> Any:
     return run_episode(env, policy, seed=0)
 
 
+class RunClock:
+    """Wall time of a run summed over its sessions: the checkpoint's total + this session's."""
+
+    def __init__(self, wall_offset: float = 0.0, eval_offset: float = 0.0) -> None:
+        self.offset = float(wall_offset)
+        self.eval_wall = float(eval_offset)
+        self.start = time.perf_counter()
+
+    def restart(self) -> None:
+        self.start = time.perf_counter()
+
+    def session(self) -> float:
+        return time.perf_counter() - self.start
+
+    def wall(self) -> float:
+        return self.offset + self.session()
+
+
+class StopRequest:
+    """Set by a signal handler (or anyone): the run stops at the next iteration boundary."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+
+class StopAtBoundary(Exception):  # noqa: N818 - control flow, not an error
+    """Raised out of ``model.learn`` at an iteration boundary (``reason``: "max-wall" or
+    "signal"), after the checkpoint is written."""
+
+    def __init__(self, reason: str, checkpoint: Path | None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.checkpoint = checkpoint
+
+
+def next_multiple(steps: int, freq: int) -> int:
+    """The first multiple of ``freq`` above ``steps`` (math.inf-like for freq 0)."""
+    return (steps // freq + 1) * freq if freq > 0 else 2**62
+
+
 def _callbacks(
-    config: TrainConfig, out: Path, wall_offset: tuple[float, float], n_envs: int
+    config: TrainConfig,
+    out: Path,
+    clock: RunClock,
+    saver: Callable[[Any], Path],
+    stop: StopRequest,
 ) -> list[Any]:
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
-
-    class PrunedCheckpoints(CheckpointCallback):
-        """SB3's CheckpointCallback keeping only the newest ``keep`` checkpoints (buffers are
-        tens of MB each)."""
-
-        keep = 2
-
-        def _on_step(self) -> bool:
-            result = super()._on_step()
-            if self.n_calls % self.save_freq == 0:
-                _prune_checkpoints(Path(self.save_path), self.keep)
-            return result
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class PaperMetrics(BaseCallback):
         """Every ``eval_freq`` agent steps: tracking / sync RMSE on one full period of the
@@ -51,8 +92,6 @@ def _callbacks(
             super().__init__()
             self.next_eval = 0
             self.env = None
-            self.start = time.perf_counter()
-            self.eval_wall = wall_offset[1]
 
         def _on_training_start(self) -> None:
             from delta4_env.env import Delta4TrackEnv
@@ -63,21 +102,20 @@ def _callbacks(
                 backend=config.eval_backend,
                 description=config.description,
             )
-            self.start = time.perf_counter()
-            self.next_eval = self.num_timesteps + config.eval_freq
+            self.next_eval = next_multiple(self.num_timesteps, config.eval_freq)
             if config.eval_freq > 0 and self.num_timesteps not in _csv_steps(out / "eval.csv"):
                 self._evaluate()  # step 0: the base controller exactly (zero output layer)
 
         def _evaluate(self) -> None:
             t0 = time.perf_counter()
             result = evaluate_model(self.model, config, self.env)
-            self.eval_wall += time.perf_counter() - t0
-            wall = wall_offset[0] + time.perf_counter() - self.start
+            clock.eval_wall += time.perf_counter() - t0
+            wall = clock.wall()
             row = {
                 "timesteps": self.num_timesteps,
                 "inner_steps": self.num_timesteps * config.rate_divider,
                 "wall_s": round(wall, 2),
-                "eval_wall_s": round(self.eval_wall, 2),
+                "eval_wall_s": round(clock.eval_wall, 2),
                 "tracking_rmse_deg": result.mean_tracking_deg,
                 "sync_rmse_deg": result.mean_sync_deg,
                 **{f"tracking_j{j + 1}": v for j, v in enumerate(result.tracking_rmse_deg)},
@@ -101,13 +139,7 @@ def _callbacks(
         def _on_step(self) -> bool:
             if config.eval_freq > 0 and self.num_timesteps >= self.next_eval:
                 self._evaluate()
-                while self.next_eval <= self.num_timesteps:
-                    self.next_eval += config.eval_freq
-            if config.max_wall_s and time.perf_counter() - self.start + wall_offset[0] > (
-                config.max_wall_s
-            ):
-                log.warning("--max-minutes reached at %d agent steps", self.num_timesteps)
-                return False
+                self.next_eval = next_multiple(self.num_timesteps, config.eval_freq)
             return True
 
         def _on_training_end(self) -> None:
@@ -115,15 +147,35 @@ def _callbacks(
                 self._evaluate()
             if self.env is not None:
                 self.env.close()
+                self.env = None
 
-    callbacks: list[Any] = [PaperMetrics()]
-    if config.checkpoint_freq > 0:
-        callbacks.append(
-            PrunedCheckpoints(
-                save_freq=max(1, config.checkpoint_freq // n_envs),
-                save_path=str(out / "checkpoints"),
-                name_prefix="model",
-                save_replay_buffer=config.algo in OFF_POLICY,
-            )
-        )
-    return callbacks
+    class Boundaries(BaseCallback):
+        """Checkpoints every ``checkpoint_freq`` agent steps and stops (``--max-minutes``,
+        SIGINT/SIGTERM), both only between iterations."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_checkpoint = 0
+
+        def _on_training_start(self) -> None:
+            self.next_checkpoint = next_multiple(self.num_timesteps, config.checkpoint_freq)
+
+        def _on_rollout_start(self) -> None:
+            reason = None
+            if stop.signal is not None:
+                reason = "signal"
+            elif config.max_wall_s and clock.wall() >= config.max_wall_s:
+                log.warning("--max-minutes reached at %d agent steps", self.num_timesteps)
+                reason = "max-wall"
+            path = None
+            if self.num_timesteps >= self.next_checkpoint or reason is not None:
+                if self.num_timesteps > 0:
+                    path = saver(self.model)
+                self.next_checkpoint = next_multiple(self.num_timesteps, config.checkpoint_freq)
+            if reason is not None:
+                raise StopAtBoundary(reason, path)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return [PaperMetrics(), Boundaries()]

@@ -1,8 +1,9 @@
 """The training environments: the residual wrapper around a delta4 env, the learner's reward,
-and the vectorized envs SB3 steps."""
+the replay log a checkpoint keeps, and the vectorized envs SB3 steps."""
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Callable
@@ -58,6 +59,64 @@ class TrainingReward(gym.Wrapper):
         if terminated:
             r = self.termination_penalty
         return obs, r, terminated, truncated, info
+
+
+class Replayable(gym.Wrapper):
+    """Keeps what puts a *fresh* copy of the env stack below into this one's state: the seed,
+    options and RNG state of the last reset and every action since (one episode at most).
+
+    A checkpoint stores :meth:`checkpoint_state` of each training env (in its worker process
+    for a SubprocVecEnv); on resume :meth:`restore` resets a new stack the same way and replays
+    the actions: the simulated backends are bit-for-bit repeatable from a reset, so the robot,
+    the base controller's state, the held residual and the reward's memory are what they were.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._log: dict[str, Any] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        rng = getattr(self.env.unwrapped, "_np_random", None)
+        self._log = {
+            "seed": seed,
+            "options": copy.deepcopy(options),
+            "rng": copy.deepcopy(rng),
+            "actions": [],
+        }
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: Any):
+        if self._log is not None:
+            self._log["actions"].append(np.array(action, dtype=np.float32, copy=True))
+        return self.env.step(action)
+
+    def checkpoint_state(self) -> dict[str, Any] | None:
+        """The replay log (picklable), or None before the first reset."""
+        if self._log is None:
+            return None
+        actions = self._log["actions"]
+        return {
+            **{k: copy.deepcopy(v) for k, v in self._log.items() if k != "actions"},
+            "actions": np.stack(actions) if actions else np.zeros((0, 4), np.float32),
+        }
+
+    def restore(self, state: dict[str, Any]) -> np.ndarray:
+        """Reset as logged, replay the logged actions; returns the last observation."""
+        core = self.env.unwrapped
+        if state["rng"] is not None:
+            core._np_random = copy.deepcopy(state["rng"])
+        obs, _ = self.env.reset(seed=state["seed"], options=copy.deepcopy(state["options"]))
+        self._log = {
+            "seed": state["seed"],
+            "options": copy.deepcopy(state["options"]),
+            "rng": copy.deepcopy(state["rng"]),
+            "actions": [],
+        }
+        for action in state["actions"]:
+            obs, _, terminated, truncated, _ = self.step(action)
+            if terminated or truncated:
+                raise RuntimeError("the replayed episode ended early: the env is not repeatable")
+        return obs
 
 
 def gamma_for(config: TrainConfig, hyper: dict[str, Any], control_dt: float = 1e-3) -> float:
@@ -121,7 +180,7 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
             config.rate_divider,
             hyper.get("residual_rate_weight", 0.0),
         )
-        return Monitor(env)
+        return Replayable(Monitor(env))
 
     return make
 

@@ -93,7 +93,7 @@ def build_model(config: TrainConfig, hyper: dict[str, Any], venv: Any, tb_dir: P
             verbose=0,
             **kwargs,
         )
-    except TypeError as exc:
-        raise ConfigError(f"bad {config.algo}.yaml hyperparameter: {exc}") from None
+    except (TypeError, ValueError, AssertionError) as exc:  # what SB3 itself refuses
+        raise ConfigError(f"hyperparameters refused by SB3 {config.algo.upper()}: {exc}") from None
     zero_output_layer(model, hyper.get("init_log_std"))
     return model

@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
-import re
+import logging
+import os
 from pathlib import Path
 from typing import Any
 
 from agents import features as feat
 from agents.config import ConfigError, TrainConfig
 from agents.residual_policy import FORMAT, metadata_path
+from agents.training import atomic, checkpoint
+from agents.training.atomic import write_text
+
+log = logging.getLogger(__name__)
 
 CSV_FIELDS = (
     "timesteps",
@@ -30,14 +36,6 @@ CSV_FIELDS = (
     "terminated",
 )
 OFF_POLICY = ("sac", "td3")
-CHECKPOINT_RE = re.compile(r"^model_(\d+)_steps\.zip$")
-
-
-def _prune_checkpoints(folder: Path, keep: int) -> None:
-    found = sorted(int(m.group(1)) for p in folder.iterdir() if (m := CHECKPOINT_RE.match(p.name)))
-    for steps in found[:-keep]:
-        (folder / f"model_{steps}_steps.zip").unlink(missing_ok=True)
-        (folder / f"model_replay_buffer_{steps}_steps.pkl").unlink(missing_ok=True)
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
@@ -47,13 +45,39 @@ def _append_csv(path: Path, row: dict[str, Any]) -> None:
         if new:
             w.writeheader()
         w.writerow(row)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def read_csv(path: Path) -> list[dict[str, float]]:
+    """The rows of ``eval.csv``; a last row cut short by a crash is dropped (with a warning)."""
     if not path.exists():
         return []
+    rows = []
     with open(path, newline="") as fh:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        for row in csv.DictReader(fh):
+            try:
+                rows.append({k: float(row[k]) for k in CSV_FIELDS})
+            except (KeyError, TypeError, ValueError):
+                log.warning("%s: dropped an incomplete row %s", path, dict(row))
+    return rows
+
+
+def truncate_csv(path: Path, steps: int) -> None:
+    """Keep the rows up to ``steps`` agent steps (a resumed run re-evaluates the rest)."""
+    if not path.exists():
+        return
+    rows = [r for r in read_csv(path) if r["timesteps"] <= steps]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _csv_value(k, v) for k, v in r.items()})
+    write_text(path, buf.getvalue())
+
+
+def _csv_value(key: str, value: float) -> float | int:
+    return int(value) if key in ("timesteps", "inner_steps", "terminated") else value
 
 
 def _csv_steps(path: Path) -> list[int]:
@@ -61,49 +85,59 @@ def _csv_steps(path: Path) -> list[int]:
 
 
 # ---- checkpoints and resume ---------------------------------------------------------------------
+CHECKPOINT_RE = checkpoint.DIR_RE
+
+
 def latest_checkpoint(out: Path) -> tuple[Path, Path | None] | None:
-    """(model zip, replay buffer or None) of the checkpoint with the most steps in ``out``."""
-    folder = out / "checkpoints"
-    if not folder.is_dir():
-        return None
-    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := CHECKPOINT_RE.match(p.name))]
-    if not found:
-        return None
-    steps, path = max(found)
-    buffer = folder / f"model_replay_buffer_{steps}_steps.pkl"
-    return path, buffer if buffer.exists() else None
+    """(model zip, replay buffer or None) of the newest whole checkpoint in ``out``."""
+    found, _ = checkpoint.newest_whole(Path(out))
+    return None if found is None else (found.model, found.buffer)
+
+
+#: What a resumed run must share with the run it continues.
+RESUME_FIELDS = (
+    "algo",
+    "base",
+    "alpha",
+    "rate_divider",
+    "seed",
+    "backend",
+    "disturbance",
+    "trajectory",
+    "description",
+    "duration",
+    "random_trajectories",
+    "random_pool",
+    "features",
+    "critic_features",
+)
 
 
 def _check_resume(config: TrainConfig, out: Path) -> TrainConfig:
+    """The saved configuration of the run in ``out`` (its problems named with the file and the
+    field); ConfigError if ``config`` does not continue it."""
     saved_path = out / "config.json"
     if not saved_path.exists():
         raise ConfigError(f"--resume: {saved_path} not found (no run to continue in {out})")
-    saved = TrainConfig.from_json(json.loads(saved_path.read_text()))
-    for name in (
-        "algo",
-        "base",
-        "alpha",
-        "rate_divider",
-        "seed",
-        "backend",
-        "disturbance",
-        "trajectory",
-        "description",
-        "duration",
-        "random_trajectories",
-        "random_pool",
-        "features",
-        "critic_features",
-    ):
+    saved = TrainConfig.from_file(saved_path)
+    for name in RESUME_FIELDS:
         if getattr(saved, name) != getattr(config, name):
             raise ConfigError(
-                f"--resume: {name} = {getattr(config, name)!r} differs from the run in {out} "
-                f"({getattr(saved, name)!r})"
+                f"--resume: {name} = {getattr(config, name)!r} differs from the run in "
+                f"{saved_path} ({getattr(saved, name)!r})"
             )
-    return config
+    return saved
 
 
-def model_metadata(config: TrainConfig, model: Any, wall_s: float) -> dict[str, Any]:
+def model_metadata(
+    config: TrainConfig,
+    model: Any,
+    wall_s: float,
+    sessions: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """``final_model.json``: ``train_wall_s`` sums the wall time of every session whose work is
+    in the model (time after a session's last checkpoint, lost to a crash, is not in it);
+    ``sessions`` lists them."""
     return {
         "format": FORMAT,
         "algo": config.algo,
@@ -125,21 +159,21 @@ def model_metadata(config: TrainConfig, model: Any, wall_s: float) -> dict[str, 
         "random_trajectories": config.random_trajectories,
         "net_arch": (config.hyperparameters.get("policy_kwargs") or {}).get("net_arch"),
         "train_wall_s": round(wall_s, 1),
+        "sessions": sessions or [],
         "command": config.command,
     }
 
 
 def save_model(model: Any, path: Path, metadata: dict[str, Any]) -> Path:
-    """``path`` (SB3 zip, no replay buffer) and its metadata JSON next to it."""
-    model.save(str(path))
-    metadata_path(path).write_text(json.dumps(metadata, indent=2) + "\n")
+    """``path`` (SB3 zip, no replay buffer) and its metadata JSON next to it, each written
+    whole or not at all (temporary name, fsync, rename)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.zip")
+    try:
+        model.save(str(tmp))
+        atomic.fsync_file(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    atomic.fsync_dir(path.parent)
+    write_text(metadata_path(path), json.dumps(metadata, indent=2) + "\n")
     return path
-
-
-def _save_checkpoint(model: Any, out: Path, config: TrainConfig) -> None:
-    folder = out / "checkpoints"
-    folder.mkdir(parents=True, exist_ok=True)
-    n = int(model.num_timesteps)
-    model.save(str(folder / f"model_{n}_steps.zip"))
-    if config.algo in OFF_POLICY:
-        model.save_replay_buffer(str(folder / f"model_replay_buffer_{n}_steps.pkl"))

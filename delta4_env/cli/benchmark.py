@@ -17,7 +17,6 @@ import csv
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -26,6 +25,9 @@ from delta4_env import disturbances as dist_mod
 from delta4_env.evaluation import PAIRS
 
 EXTRA_ROWS = (("SSMC+RL", "residual"), ("CTC", "ctc"))
+#: Most seeds per controller: the paper table's spread settles within tens; 1000 x 6 rows of
+#: 10 s episodes is already ~10 CPU-hours.
+MAX_SEEDS = 1000
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -166,22 +168,29 @@ def magnitudes(rows, paper) -> dict[str, dict[str, float]]:
 
 def run(args: argparse.Namespace) -> int:
     from baselines.paper import tables
+    from delta4_env.cli import common
 
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    common.check_int(args.seeds, "--seeds", 1, MAX_SEEDS)
+    workers = common.check_workers(args.workers)
+    common.check_duration(args.duration)
+    common.check_number(args.payload, "--payload", 0.0, 5.0, unit="kg")
     dist_mod.preset(args.disturbance)
     fault = None if str(args.fault).lower() == "none" else args.fault
-    if fault:
-        dist_mod.parse_fault(fault)
-    if not (args.payload >= 0):
-        raise ValueError(f"--payload must be >= 0 kg, got {args.payload}")
+    if fault is not None:
+        try:
+            dist_mod.parse_fault(fault)
+        except ValueError as exc:
+            raise ValueError(f"--fault: {exc}") from None
     controllers = _rows(args.no_extras)
     if args.description is not None:
         from delta4_env import description as description_mod
 
+        common.check_text_file(args.description, "--description", "robot description")
         description_mod.load(args.description)  # refuse a bad file before starting workers
+    for path in args.gains:
+        common.check_text_file(path, "--gains", "gains file")
     gains = _gains_files(args.gains, [spec for _, spec in controllers])
-    out = Path(args.out)
+    out = common.check_out_dir(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     tasks = bench.plan(
@@ -196,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     )
     bar, tick = _progress(len(tasks))
     try:
-        results = bench.execute(tasks, args.workers, tick)
+        results = bench.execute(tasks, workers, tick)
     finally:
         bar.close()
     paper = tables()

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import tempfile
+from pathlib import Path
 from typing import Any
 
 from delta4_env import disturbances as dist_mod
@@ -95,13 +98,157 @@ def add_env_arguments(
     add_description_argument(parser)
 
 
+# ---- option checks: each names its option and what is wrong (the CLI prints one line) -------
+#: Largest seed: SB3 and numpy's legacy generator take 32-bit seeds; one range for every command.
+MAX_SEED = 2**32 - 1
+#: Processes a command may start per CPU: more only add memory (each holds an engine).
+WORKERS_PER_CPU = 4
+
+
+def check_int(value: Any, option: str, low: int, high: int | None = None, why: str = "") -> int:
+    """``value`` as an int within low..high, or ValueError naming ``option``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        span = f"{low}..{high}" if high is not None else f">= {low}"
+        raise ValueError(f"{option} must be an integer {span}, got {value!r}")
+    if value < low:
+        raise ValueError(f"{option} must be >= {low}, got {value}")
+    if high is not None and value > high:
+        raise ValueError(f"{option} must be <= {high}{why}, got {value}")
+    return value
+
+
+def check_number(
+    value: Any,
+    option: str,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    unit: str = "",
+) -> float:
+    """``value`` as a finite float within [low, high] ((low, high] with ``low_open``)."""
+    u = f" {unit}" if unit else ""
+    lo = "" if low is None else (f"> {low:g}" if low_open else f">= {low:g}")
+    hi = "" if high is None else f"<= {high:g}"
+    span = " and ".join(p for p in (lo, hi) if p)
+    what = f"a finite number{u}" + (f" {span}" if span else "")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{option} must be {what}, got {value!r}")
+    v = float(value)
+    if low is not None and (v <= low if low_open else v < low):
+        raise ValueError(f"{option} must be {what}, got {value!r}")
+    if high is not None and v > high:
+        raise ValueError(f"{option} must be {what}, got {value!r}")
+    return v
+
+
+def check_seed(value: Any, option: str = "--seed") -> int:
+    return check_int(value, option, 0, MAX_SEED)
+
+
+def check_duration(value: Any, option: str = "--duration", dt: float = 1e-3) -> float | None:
+    """An episode length in s: at least one control period, at most what a reference can hold
+    (:data:`delta4_env.trajectories.MAX_EPISODE_STEPS` control periods); None passes."""
+    if value is None:
+        return None
+    from delta4_env.trajectories import MAX_EPISODE_STEPS
+
+    longest = MAX_EPISODE_STEPS * dt
+    v = check_number(value, option, 0.0, None, low_open=True, unit="s")
+    if v > longest:
+        raise ValueError(
+            f"{option} {v:g} s is {v / dt:.3g} control steps: at most {longest:g} s "
+            f"({MAX_EPISODE_STEPS:.0e} steps of {dt:g} s) per episode"
+        )
+    if round(v / dt) < 1:
+        raise ValueError(
+            f"{option} {v:g} s is shorter than one control period ({dt:g} s): no step to score"
+        )
+    return v
+
+
+def check_workers(value: Any, option: str = "--workers") -> int | None:
+    """A process count 1..WORKERS_PER_CPU x the CPU count; None passes (the default)."""
+    if value is None:
+        return None
+    cpus = os.cpu_count() or 1
+    return check_int(
+        value,
+        option,
+        1,
+        WORKERS_PER_CPU * cpus,
+        f" ({WORKERS_PER_CPU} x the {cpus} CPUs: more processes only add memory)",
+    )
+
+
+def check_out_dir(path: Any, option: str = "--out") -> Path:
+    """A directory that is, or can be, created and written: refused (nothing created) when it
+    is an existing file, lies under a file, or its nearest existing parent is not writable."""
+    if not isinstance(path, str | os.PathLike) or not str(path).strip():
+        raise ValueError(f"{option} must be a directory path, got {path!r}")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {p}: exists and is not a directory")
+    parent = p
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{option} {p}: {parent} is a file, not a directory")
+    try:  # os.access says yes to root on a read-only file system: try it
+        tempfile.TemporaryDirectory(dir=parent, prefix=".delta4-probe-").cleanup()
+    except OSError as exc:
+        raise ValueError(
+            f"{option} {p}: cannot write in {parent} ({exc.strerror or exc})"
+        ) from None
+    return p
+
+
+def check_text_file(path: Any, option: str, what: str = "file") -> Path:
+    """An existing, readable UTF-8 text file (a gains or description file), else ValueError."""
+    p = Path(path)
+    try:
+        p.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{option} {p}: {what} not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{option} {p}: is a directory, not a {what}") from None
+    except OSError as exc:
+        raise ValueError(f"{option} {p}: cannot read the {what} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{option} {p}: the {what} is not UTF-8 text") from None
+    return p
+
+
+def check_backend(spec: Any, option: str = "--backend") -> str:
+    """A registered backend name (its argument, e.g. a serial port, is checked on opening)."""
+    from delta4_env.backends.registry import backend_class
+
+    try:
+        backend_class(spec)
+    except ValueError as exc:
+        raise ValueError(f"{option}: {exc}") from None
+    return spec
+
+
 def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     """Keyword arguments of :class:`delta4_env.env.Delta4TrackEnv` from parsed options."""
     if args.fault is not None:
-        dist_mod.parse_fault(args.fault)  # fail early with the spec named
+        try:
+            dist_mod.parse_fault(args.fault)  # fail early with the spec named
+        except ValueError as exc:
+            raise ValueError(f"--fault: {exc}") from None
     payload = getattr(args, "payload", None)
-    if payload is not None and not (math.isfinite(payload) and 0.0 <= payload <= 5.0):
-        raise ValueError(f"--payload must be a mass in kg within 0..5, got {payload!r}")
+    if payload is not None:
+        check_number(payload, "--payload", 0.0, 5.0, unit="kg")
+    if hasattr(args, "seed"):
+        check_seed(args.seed)
+    if getattr(args, "duration", None) is not None:
+        check_duration(args.duration)
+    if getattr(args, "description", None) is not None:
+        check_text_file(args.description, "--description", "robot description")
+    check_backend(args.backend)
     kwargs: dict[str, Any] = {
         "disturbance": args.disturbance,
         "fault": args.fault,
@@ -127,5 +274,9 @@ def make_policy(spec: str, env: Any, gains: str | None = None) -> Any:
     base = core(env)
     options: dict[str, Any] = {"path": arg} if arg else {}
     if gains is not None:
+        check_text_file(gains, "--gains", "gains file")
         options["gains"] = gains
-    return baselines.make(name, dt=base.dt, description=base.description, **options)
+    try:
+        return baselines.make(name, dt=base.dt, description=base.description, **options)
+    except TypeError as exc:  # an option the controller does not take (pid:ARG)
+        raise ValueError(f"controller {spec!r}: {exc}") from None

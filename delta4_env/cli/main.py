@@ -1,8 +1,9 @@
 """`delta4` command-line entry point.
 
 Each subcommand lives in its own module of this package exposing ``add_parser(subparsers)``
-and ``run(args) -> int``. A user's mistake (a :class:`~delta4_env.errors.Delta4Error` or a
-``ValueError``) prints one line on stderr and exits 2; never a traceback.
+and ``run(args) -> int``. A user's mistake (a :class:`~delta4_env.errors.Delta4Error`, a
+``ValueError``, a file that cannot be read or written, a size the machine cannot hold, an
+option argparse refuses) prints one line on stderr and exits 2; never a traceback.
 """
 
 from __future__ import annotations
@@ -13,11 +14,23 @@ import sys
 
 from delta4_env.errors import Delta4Error
 
-SUBCOMMANDS = ("benchmark", "evaluate", "perf", "train", "hil")
+SUBCOMMANDS = ("benchmark", "evaluate", "perf", "train", "hil", "robustness", "tune")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block): ``delta4 CMD: error: ...``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
+def one_line(text: object) -> str:
+    """``text`` with its line breaks folded: a message is one line on stderr."""
+    return "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="delta4", description="4-DOF parallel robot: simulate, control, learn, run on the rig."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -32,16 +45,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _os_message(exc: OSError) -> str:
+    where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+    what = exc.strerror or str(exc)
+    return f"{where}: {what}" if where else what
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    prefix = f"delta4 {args.command}: error:"
     try:
         return int(args.run(args) or 0)
     except KeyboardInterrupt:
         print("delta4: interrupted", file=sys.stderr)
         return 130
-    except (Delta4Error, ValueError, FileNotFoundError) as exc:
-        print(f"delta4 {args.command}: error: {exc}", file=sys.stderr)
+    except (Delta4Error, ValueError) as exc:
+        print(f"{prefix} {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file that cannot be read or written (FileNotFoundError, ...)
+        print(f"{prefix} {one_line(_os_message(exc))}", file=sys.stderr)
+        return 2
+    except MemoryError as exc:
+        print(f"{prefix} out of memory ({one_line(exc) or 'no detail'})", file=sys.stderr)
         return 2
 
 

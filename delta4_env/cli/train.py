@@ -8,6 +8,10 @@ Hyperparameters come from ``agents/data/<algo>.yaml`` (or ``--hyperparameters FI
 ``--steps x --rate-divider`` 1 kHz steps. Writes DIR/final_model.zip (+ .json metadata),
 DIR/eval.csv, DIR/tb (TensorBoard), DIR/checkpoints and DIR/learning_curve.png; see
 :mod:`agents.training` and docs/residual-rl.md.
+
+Checkpoints are whole or absent (written to a temporary name, fsynced, renamed); ``--resume``
+continues from the newest whole one, names any it skipped, and reproduces the uninterrupted
+run bit for bit. SIGINT/SIGTERM stop at the next step with a checkpoint (exit 130).
 """
 
 from __future__ import annotations
@@ -33,9 +37,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--steps", type=int, default=d.steps, help="agent steps over all envs (default %(default)s)"
     )
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed, 0..2^32-1 (default 0)")
     p.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its latest checkpoint"
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its newest whole checkpoint (damaged ones are "
+        "skipped and named)",
     )
     p.add_argument(
         "--backend",
@@ -122,6 +129,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from agents.config import TrainConfig
     from agents.training import train
+    from delta4_env.cli import common
+
+    if args.max_minutes is not None:
+        common.check_number(args.max_minutes, "--max-minutes", 0.0, low_open=True, unit="min")
+    if args.description is not None:
+        common.check_text_file(args.description, "--description", "robot description")
 
     config = TrainConfig(
         out=args.out,
@@ -156,10 +169,16 @@ def run(args: argparse.Namespace) -> int:
     dist_mod.preset(args.disturbance)
     resolve(args.trajectory)  # an unknown trajectory fails before any process starts
     result = train(config, resume=args.resume, hyperparameter_file=args.hyperparameters)
+    if args.resume:
+        where = result.resumed_from.name if result.resumed_from else "no checkpoint (afresh)"
+        print(f"delta4 train: resumed from {where}")
+        for path, why in result.skipped:
+            print(f"delta4 train: skipped checkpoint {path.name}: {why}")
     last = result.evaluations[-1] if result.evaluations else None
+    sessions = len(result.sessions)
     print(
-        f"delta4 train: {result.timesteps} agent steps in {result.wall_s:.0f} s -> "
-        f"{result.model_path}"
+        f"delta4 train: {result.timesteps} agent steps in {result.wall_s:.0f} s"
+        f"{f' over {sessions} sessions' if sessions > 1 else ''} -> {result.model_path}"
     )
     if last:
         first = result.evaluations[0]
