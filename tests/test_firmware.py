@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcu_bench import have_firmware_tools
 
@@ -136,3 +137,69 @@ def test_thumb_tick_instructions_within_the_f407_budget() -> None:
             worst_rx = max(worst_rx, mcu.instructions_last)
     print(f"worst tick {worst_tick} instructions, worst receive call {worst_rx}")
     assert 100 < worst_tick < F407_CYCLES_PER_MS // 20
+
+
+def test_thumb_tick_instructions_with_ssmc_on_board() -> None:
+    """1.5 s of the circle with SSMC running on the Thumb build (every tick takes the same path:
+    10 s measured 2323 instructions on every tick): the worst tick, instructions, against the
+    F407's 168,000 cycles per 1 ms tick."""
+    import baselines
+    from delta4_env import trajectories
+    from delta4_env.hardware.mcu import McuConfig
+    from delta4_env.hardware.mcu_law import law_params_from_controller
+    from delta4_env.hardware.protocol import MsgType as M
+    from delta4_env.hardware.protocol import encode, host_parser
+    from delta4_env.hardware.thumb import F407_CYCLES_PER_MS, ThumbMcu
+
+    desc = description.load()
+    cfg = McuConfig.from_description(desc, timer_counts_per_rev=16000)
+    ref = trajectories.joint_reference(desc, trajectories.resolve("circle"), 1.5, 1e-3)
+    mcu = ThumbMcu(cfg, count_instructions=True)
+    seq = iter(range(1, 10**6))
+    p = law_params_from_controller(baselines.make("ssmc", dt=1e-3))
+    mcu.tick(0, cfg.timer_counts(ref.q[0]), 0)
+    mcu.tick(1000, cfg.timer_counts(ref.q[0]), 0)
+    hello = encode(
+        M.HELLO, next(seq), version=cfg.version, schema_hash=cfg.schema_hash, control_period_us=1000
+    )
+    law = encode(
+        M.LAW,
+        next(seq),
+        law=int(p.law),
+        time_unit=p.time_unit,
+        boundary_layer=p.boundary_layer,
+        gains=p.flat(),
+    )
+
+    def sample(k: int) -> bytes:
+        return encode(
+            M.REFERENCE,
+            next(seq),
+            index=k,
+            q=ref.q[k].tolist(),
+            dq=ref.dq[k].tolist(),
+            ddq=ref.ddq[k].tolist(),
+        )
+
+    mcu.receive(hello + encode(M.ENABLE, next(seq)) + law, 1100)
+    mcu.receive(b"".join(sample(k) for k in range(100)), 1200)
+    out = mcu.receive(
+        encode(M.RUN, next(seq), run=1, report_every=1, hold_periods=5, ramp_periods=50), 1300
+    )
+    assert host_parser().feed(out)[-1].reply == 0
+    worst = total = 0
+    reports = 0
+    rng = np.random.default_rng(0)
+    for k in range(ref.steps):
+        if k + 100 <= ref.steps:
+            mcu.receive(sample(k + 100), 2000 + 1000 * k + 500)
+        q = ref.q[k] + np.radians(0.1) * rng.standard_normal(4) * 0.2
+        out = mcu.tick(2000 + 1000 * (k + 1), cfg.timer_counts(q), 0)
+        reports += out.count(bytes([0xA5, 0x5A, 63, 0x83]))
+        worst = max(worst, mcu.instructions_last)
+        total += mcu.instructions_last
+    print(
+        f"SSMC on board: worst tick {worst} Thumb instructions, mean {total / ref.steps:.0f}, "
+        f"against {F407_CYCLES_PER_MS} cycles per tick ({reports} reports)"
+    )
+    assert reports == ref.steps and worst < F407_CYCLES_PER_MS // 20

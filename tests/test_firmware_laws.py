@@ -129,6 +129,7 @@ def test_run_needs_a_law_and_its_first_sample(bench: Bench) -> None:
     ref_frame(b, 0, [0.4] * 4)
     assert run_frame(b, every=0).reply == R.BAD_VALUE
     assert run_frame(b).reply == R.OK
+    assert run_frame(b).reply == R.OK  # a retransmitted RUN: nothing to do
     assert b.torque(0.1).reply == R.REFUSED_STATE  # the law owns the outputs
     assert law_frame(b, "pid").reply == R.REFUSED_STATE  # not while running
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -644,3 +645,75 @@ def test_cli_hil_stops_promptly_at_the_longest_period() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+# ---- the law on the MCU (issue 15, docs/protocol.md section 16) -------------------------------
+def _ramp_reference(q0: np.ndarray, n: int = 1500):
+    from delta4_env.trajectories import JointReference
+
+    t = np.arange(n + 1) * DT
+    w = 2 * np.pi * 0.5
+    q = q0[None, :] + 0.05 * np.sin(w * t)[:, None]
+    dq = 0.05 * w * np.cos(w * t)[:, None] * np.ones(4)
+    ddq = -0.05 * w * w * np.sin(w * t)[:, None] * np.ones(4)
+    return JointReference(t, np.zeros((n + 1, 4)), q, dq, ddq)
+
+
+def _onboard_host(rig: Rig, law: str = "pid") -> SerialBackend:
+    import baselines
+    from delta4_env.hardware.mcu_law import law_params_from_controller
+
+    host = rig.connect(reset_tolerance=0.01)
+    host.set_onboard_law(law_params_from_controller(baselines.make(law, dt=DT)))
+    return host
+
+
+def test_onboard_law_tracks_and_survives_a_host_stall(rig: Rig) -> None:
+    """PID on the MCU, the host streams 100 ms ahead; a 40 ms host stall costs nothing."""
+    host = _onboard_host(rig)
+    ref = _ramp_reference(rig.plant.joint_state()[0] + 0.02)
+    host.reset(ref.q[0], np.zeros(4), np.zeros(4), reference=ref)
+    errors = []
+    for k in range(ref.steps):
+        if k == 700:
+            time.sleep(0.04)
+        host.step(np.zeros(4))
+        errors.append(np.abs(host.joint_state()[0] - ref.q[k + 1]).max())
+    onboard = host.diagnostics()["onboard"]
+    print(onboard, f"max error {np.degrees(max(errors)):.4f} deg")
+    assert onboard["underrun_ticks"] == 0 and onboard["reports_missing"] == 0
+    assert np.degrees(max(errors)) < 0.1 and host.state == L.INACTIVE  # drives off at the end
+    assert rig.emu.stats().torque_commands == 0  # no TORQUE frame at all: the law ran there
+
+
+def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
+    """A host stall far beyond the lead: hold, ramp, BUFFER_UNDERRUN; zero torque at the end."""
+    from delta4_env.hardware.host import McuStoppedError
+
+    host = _onboard_host(rig)
+    ref = _ramp_reference(rig.plant.joint_state()[0])
+    host.reset(ref.q[0], np.zeros(4), np.zeros(4), reference=ref)
+    for _ in range(200):
+        host.step(np.zeros(4))
+    time.sleep(0.4)
+    with pytest.raises(McuStoppedError, match="fell behind the law's reference buffer"):
+        for _ in range(1000):
+            host.step(np.zeros(4))
+    st = rig.emu.stats()
+    assert st.mcu_state == S.ESTOP or st.fault_flags & proto.Fault.BUFFER_UNDERRUN
+    assert st.applied_torque == (0.0,) * 4
+    log = host._onboard.underrun_log
+    assert len(log) == 5 + 49  # hold_periods, then the ramp until its last tick
+    taus = [abs(tau[0]) for *_x, tau in log[5:]]
+    assert all(b <= a + 1e-6 for a, b in itertools.pairwise(taus))
+
+
+def test_on_mcu_needs_the_serial_backend_and_a_paper_law() -> None:
+    import baselines
+    from delta4_env.hardware.mcu_law import law_params_from_controller
+    from delta4_env.hardware.onboard import on_mcu_policy
+
+    with pytest.raises(ValueError, match="serial"):
+        on_mcu_policy(baselines.make("ssmc", dt=DT), object())
+    with pytest.raises(ValueError, match="pid, spid, smc or ssmc"):
+        law_params_from_controller(baselines.make("ctc", dt=DT))

@@ -209,14 +209,13 @@ class McuChannel:
     ) -> Message:
         """Send, retransmitting every ``retry`` s, until a matching reply or ``timeout``."""
         end = time.perf_counter() + timeout
-        first = True
+        sent: set[int] = set()  # a reply to any of the retransmissions will do
         while True:
-            if not first:
+            if sent:
                 self.retries += 1
-            first = False
-            seq = self.send(type_, **fields)
+            sent.add(self.send(type_, **fields))
             wait = min(end, time.perf_counter() + retry)
-            reply = self.await_frame(lambda m, s=seq: match(m) and m.echo_seq == s, wait)
+            reply = self.await_frame(lambda m: match(m) and m.echo_seq in sent, wait)
             if reply is not None:
                 return reply
             if time.perf_counter() >= end:

@@ -152,11 +152,12 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
     def set_onboard_law(
-        self, params: Any, lead: int = 50, hold_periods: int = 5, ramp_periods: int = 50
+        self, params: Any, lead: int = 100, hold_periods: int = 5, ramp_periods: int = 50
     ) -> None:
         """Run ``params`` (a :class:`~.mcu_law.LawParams`, None: the host's torques) on the MCU
         from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
-        (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead."""
+        (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead: a host stall up to
+        about lead + hold_periods ms costs nothing."""
         self._onboard = (
             None
             if params is None

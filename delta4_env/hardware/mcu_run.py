@@ -107,7 +107,9 @@ class McuRun:
         elif self.state != McuState.ENABLED:
             latched = self.state in (McuState.FAULT, McuState.ESTOP)
             reply = Reply.REFUSED_FAULT if latched else Reply.REFUSED_STATE
-        elif self.running or not self._law_active() or first is None or first[0] != 0:
+        elif self.running:
+            pass  # already running: nothing to do (a retransmitted RUN)
+        elif not self._law_active() or first is None or first[0] != 0:
             reply = Reply.REFUSED_STATE
         elif run != 1 or every < 1 or ramp < 1:
             reply = Reply.BAD_VALUE

@@ -40,7 +40,7 @@ class OnboardRun:
         self,
         channel: McuChannel,
         params: LawParams,
-        lead: int = 50,
+        lead: int = 100,
         hold_periods: int = 5,
         ramp_periods: int = 50,
     ) -> None:
@@ -58,19 +58,26 @@ class OnboardRun:
         self.residual = np.zeros(4)
         self.reports: collections.OrderedDict[int, Message] = collections.OrderedDict()
         self.running = False
+        self._accept = False
         # diagnostics
         self.reports_received = 0
         self.reports_missing = 0
         self.min_buffered: int | None = None
         self.underrun_ticks = 0
+        #: (mcu_time_us, tick, fault_flags, tau_applied) of the reports while the buffer was dry
+        self.underrun_log: list[tuple[int, int, int, tuple[float, ...]]] = []
 
     def _take(self, msg: Message) -> None:
-        if msg.type == MsgType.REPORT:
+        if msg.type == MsgType.REPORT and self._accept:  # never a report of an earlier run
             self.reports[msg.tick] = msg
             self.reports_received += 1
             in_episode = self.ref is not None and msg.tick < len(self.q)
             if msg.fault_flags & Fault.UNDERRUN_HOLD and in_episode:
                 self.underrun_ticks += 1
+                if len(self.underrun_log) < 1000:
+                    self.underrun_log.append(
+                        (msg.mcu_time_us, msg.tick, msg.fault_flags, tuple(msg.tau_applied))
+                    )
             streaming = in_episode and self.sent < len(self.q)
             if streaming and (self.min_buffered is None or msg.buffered < self.min_buffered):
                 self.min_buffered = msg.buffered
@@ -95,6 +102,7 @@ class OnboardRun:
         self.dq = np.concatenate([pre[1], reference.dq])
         self.ddq = np.concatenate([pre[2], reference.ddq])
         self.reports.clear()
+        self._accept = False
         p = self.params
         st = ch.request(
             MsgType.LAW,
@@ -110,9 +118,16 @@ class OnboardRun:
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused the law {p.law.name}: reply {Reply(st.reply).name}")
         self._stream(self.lead)
+
+        def run_reply(m: Message) -> bool:  # frames are in order: REPORTs after it are this run's
+            if m.type == MsgType.STATE:
+                self._accept = True
+                return True
+            return False
+
         st = ch.request(
             MsgType.RUN,
-            lambda m: m.type == MsgType.STATE,
+            run_reply,
             ch.timeout,
             retry,
             "reply to RUN",

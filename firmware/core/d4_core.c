@@ -336,7 +336,9 @@ static void on_run(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     } else if (c->state != D4_STATE_ENABLED) {
         reply = c->state == D4_STATE_FAULT || c->state == D4_STATE_ESTOP ? D4_REPLY_REFUSED_FAULT
                                                                           : D4_REPLY_REFUSED_STATE;
-    } else if (c->running || c->law.law == D4_LAW_NONE || c->ref[0].index != 0u) {
+    } else if (c->running) {
+        /* already running: nothing to do (a retransmitted RUN), like ENABLE when ENABLED */
+    } else if (c->law.law == D4_LAW_NONE || c->ref[0].index != 0u) {
         reply = D4_REPLY_REFUSED_STATE; /* a run starts with a law and its first sample */
     } else if (run != 1 || every < 1 || ramp < 1) {
         reply = D4_REPLY_BAD_VALUE;
