@@ -13,11 +13,11 @@ Solver settings (measured on this mechanism; the tests hold the figures):
   no smaller step. Open loop it is 0.28-0.35 % of the excursion off the converged reference
   (RK4 at 0.25 ms, ``integrator="RK4"``, substeps 4), like PyBullet and the analytic model at
   1 ms; a 0.2 s passive fall loses 10.4 mJ (RK4: < 0.001 mJ);
-- **Newton** solver, dense Jacobian (sparse measured slower; 35 dofs, 24 constraint rows over-constraining the
-  platform by one): with equality constraints only, the solver's problem is quadratic and
-  Newton solves it in one iteration every step (measured: 1.00 on average); ``tolerance``
-  1e-12 costs nothing then, ``iterations`` 50 is a ceiling never reached. CG needed ~16
-  iterations and stayed 4e-4 rad off, PGS ~50: both slower;
+- **Newton** solver, dense Jacobian (sparse measured slower; 35 dofs, 24 constraint rows
+  over-constraining the platform by one): with equality constraints only, the solver's
+  problem is quadratic and Newton solves it in one iteration every step (measured: 1.00 on
+  average); ``tolerance`` 1e-12 costs nothing then, ``iterations`` 50 is a ceiling never
+  reached. CG needed ~16 iterations and stayed 4e-4 rad off, PGS ~50: both slower;
 - **constraint softness** ``solref = (2 h, 1)``: the stiffest time constant the ``refsafe``
   rule allows at step h, critically damped; ``solimp`` 0.9999 flat (MuJoCo's largest
   impedance): the constraint's own leak (1 - d) is 1e-4 of the unconstrained acceleration.
