@@ -239,16 +239,19 @@ def _number(
     *,
     low_open: bool = False,
 ) -> float:
-    lo = "" if low is None else (f"> {low:g}" if low_open else f">= {low:g}")
-    hi = "" if high is None else f"<= {high:g}"
-    span = " and ".join(p for p in (lo, hi) if p)
+    if low is not None and high is not None:
+        span = f" in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low is not None:
+        span = f" > {low:g}" if low_open else f" >= {low:g}"
+    else:
+        span = "" if high is None else f" <= {high:g}"
     ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
     if ok and low is not None:
         ok = value > low if low_open else value >= low
     if ok and high is not None:
         ok = value <= high
     if not ok:
-        raise ConfigError(f"{option} must be a finite number {span}, got {value!r}".rstrip())
+        raise ConfigError(f"{option} must be a finite number{span}, got {value!r}")
     return float(value)
 
 

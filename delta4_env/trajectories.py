@@ -210,7 +210,8 @@ def from_callable(func: Callable[[float], Any], name: str = "custom", period: fl
                 )
             return x, xd, xdd
         h = 1e-3
-        p = [evaluate(t + k * h) for k in (-2, -1, 0, 1, 2)]
+        center = evaluate(t)  # first: a failure is reported at a time the user asked for
+        p = [evaluate(t - 2 * h), evaluate(t - h), center, evaluate(t + h), evaluate(t + 2 * h)]
         xd = (p[0] - 8 * p[1] + 8 * p[3] - p[4]) / (12 * h)
         xdd = (-p[0] + 16 * p[1] - 30 * p[2] + 16 * p[3] - p[4]) / (12 * h * h)
         return p[2], xd, xdd
@@ -237,6 +238,10 @@ def resolve(spec: str | Trajectory | Callable[[float], Any]) -> Trajectory:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ValueError(f"cannot import trajectory module {module_name!r}: {exc}") from None
+    except Exception as exc:  # the user's module fails while importing (SyntaxError, ...)
+        raise ValueError(
+            f"trajectory module {module_name!r} failed to import: {type(exc).__name__}: {exc}"
+        ) from None
     func = getattr(module, attr, None)
     if func is None:
         raise ValueError(f"module {module_name!r} has no attribute {attr!r}")

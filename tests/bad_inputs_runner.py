@@ -37,12 +37,21 @@ def _preload() -> None:
 
     import agents.training  # noqa: F401
     import baselines  # noqa: F401
-    import delta4_env.env  # noqa: F401
+    import delta4_env.env
     from delta4_env._kernels import warm_up
     from delta4_env.cli.main import build_parser
 
     build_parser()  # every subcommand module
     warm_up()
+    try:  # the studies (robustness, tune) import Ray Tune and Optuna: seconds each time
+        import optuna  # noqa: F401
+        import ray.tune  # noqa: F401
+        from ray.tune.search.optuna import OptunaSearch  # noqa: F401
+
+        import delta4_env.studies.robustness
+        import delta4_env.studies.tune  # noqa: F401
+    except ImportError:  # the studies extra is not installed
+        pass
 
 
 def _child(argv: list[str], cwd: str, out: str, err: str) -> None:

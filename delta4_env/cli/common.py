@@ -126,20 +126,23 @@ def check_number(
     low_open: bool = False,
     unit: str = "",
 ) -> float:
-    """``value`` as a finite float within [low, high] ((low, high] with ``low_open``)."""
-    u = f" {unit}" if unit else ""
-    lo = "" if low is None else (f"> {low:g}" if low_open else f">= {low:g}")
-    hi = "" if high is None else f"<= {high:g}"
-    span = " and ".join(p for p in (lo, hi) if p)
-    what = f"a finite number{u}" + (f" {span}" if span else "")
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    """``value`` as a finite float within [low, high] ((low, high] with ``low_open``);
+    ``unit`` names what it counts ("seconds", "kg")."""
+    if low is not None and high is not None:
+        span = f"in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low is not None:
+        span = f"> {low:g}" if low_open else f">= {low:g}"
+    else:
+        span = "" if high is None else f"<= {high:g}"
+    what = f"a finite number{f' of {unit}' if unit else ''}{f' {span}' if span else ''}"
+    ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
         raise ValueError(f"{option} must be {what}, got {value!r}")
-    v = float(value)
-    if low is not None and (v <= low if low_open else v < low):
-        raise ValueError(f"{option} must be {what}, got {value!r}")
-    if high is not None and v > high:
-        raise ValueError(f"{option} must be {what}, got {value!r}")
-    return v
+    return float(value)
 
 
 def check_seed(value: Any, option: str = "--seed") -> int:
@@ -154,7 +157,7 @@ def check_duration(value: Any, option: str = "--duration", dt: float = 1e-3) -> 
     from delta4_env.trajectories import MAX_EPISODE_STEPS
 
     longest = MAX_EPISODE_STEPS * dt
-    v = check_number(value, option, 0.0, None, low_open=True, unit="s")
+    v = check_number(value, option, 0.0, None, low_open=True, unit="seconds")
     if v > longest:
         raise ValueError(
             f"{option} {v:g} s is {v / dt:.3g} control steps: at most {longest:g} s "

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from delta4_env.cli import common
 
     if args.max_minutes is not None:
-        common.check_number(args.max_minutes, "--max-minutes", 0.0, low_open=True, unit="min")
+        common.check_number(args.max_minutes, "--max-minutes", 0.0, low_open=True, unit="minutes")
     if args.description is not None:
         common.check_text_file(args.description, "--description", "robot description")
 
