@@ -319,6 +319,8 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         meta = json.loads(mp.read_text())
     except FileNotFoundError:
         raise ResidualModelError(p, f"metadata file {mp.name} not found next to it") from None
+    except UnicodeDecodeError:
+        raise ResidualModelError(p, f"metadata {mp.name} is not UTF-8 text") from None
     except (OSError, json.JSONDecodeError) as exc:
         raise ResidualModelError(p, f"metadata {mp.name} unreadable: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:

@@ -129,6 +129,10 @@ def _files() -> dict[str, bytes | str | None]:
         "nometa.zip": zip_bytes,
         "badmeta.zip": zip_bytes,
         "badmeta.json": json.dumps({**json.loads(meta), "control_hz": "fast"}),
+        "binmeta.zip": zip_bytes,
+        "binmeta.json": b"\xff\xfe{",
+        "alphameta.zip": zip_bytes,
+        "alphameta.json": json.dumps({**json.loads(meta), "alpha": "strong"}),
         "run_foreign/config.json": foreign_cfg,
         "run_garbage/config.json": "garbage{",
         "run_type/config.json": json.dumps(good_cfg),
@@ -194,6 +198,14 @@ def _cases() -> list[Case]:
         "badmeta.zip",
         "badmeta.json",
     )
+    for stem in ("binmeta", "alphameta"):
+        add(
+            "evaluate",
+            (*EV, "--controller", f"residual:{stem}.zip"),
+            stem,
+            f"{stem}.zip",
+            f"{stem}.json",
+        )
     add("evaluate", (*EV, "--controller", "pid:whatever"), "pid")
     add("evaluate", (*EV, "--disturbance", "storm"), "storm")
     add("evaluate", (*EV, "--trajectory", "square"), "square")
@@ -492,10 +504,10 @@ KNOWN_FAILING = {
     ("robustness", "--trajectory", "usertraj:raises"): "hang: the callable fails inside Ray",
     ("robustness", "--description", "desc_garbage.toml"): "hang: the file fails inside Ray",
     ("robustness", "--out", "taken"): "Ray's warning line before the error (2 lines)",
-    ("robustness", "--out", READ_ONLY): "hang: --out checked after Ray starts",
+    ("robustness", "--out", READ_ONLY): "--out checked after Ray starts (its warning line first)",
     ("tune", "--trials", "1000000000"): "hang: no bound on --trials",
-    ("tune", "--out", "taken"): "hang: --out checked after Ray starts",
-    ("tune", "--out", READ_ONLY): "hang: --out checked after Ray starts",
+    ("tune", "--out", "taken"): "--out checked after Ray starts (its warning line first)",
+    ("tune", "--out", READ_ONLY): "--out checked after Ray starts (its warning line first)",
 }
 
 

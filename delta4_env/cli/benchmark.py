@@ -117,6 +117,18 @@ def _progress(total: int):
     return bar, tick
 
 
+def _json_safe(value):
+    """``value`` with every non-finite float as None (JSON has no NaN; a bare NaN breaks
+    every strict reader)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def _fmt(mean: float, std: float) -> str:
     return f"{mean:.4f}±{std:.4f}"
 
@@ -289,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
         "max_closure_error_mm": max(closures) if closures else None,
         "wall_s": round(wall, 2),
     }
-    (out / "results.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "results.json").write_text(json.dumps(_json_safe(doc), indent=2, allow_nan=False) + "\n")
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(

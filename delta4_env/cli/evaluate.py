@@ -91,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         "steps": result.steps,
         "tracking_rmse_deg": _finite(result.tracking_rmse_deg),
         "sync_rmse_deg": _finite(result.sync_rmse_deg),
-        "max_closure_error_mm": result.max_closure_error_mm,
+        "max_closure_error_mm": _finite([result.max_closure_error_mm])[0]
+        if result.max_closure_error_mm is not None
+        else None,
         "terminated": result.terminated,
         "wall_s": round(result.wall_s, 3),
         "seed": args.seed,
