@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from delta4_env import description
+from delta4_env.errors import BackendError
 from delta4_env.hardware.host import SerialBackend
 
 
@@ -77,6 +78,20 @@ class StallAt:
         return self.policy.predict(obs, state, episode_start, deterministic)  # type: ignore[attr-defined]
 
 
+def _recover(env: object) -> None:
+    """After a stopped episode: the link back and the e-stop the host sent cleared."""
+    backend = env.backend  # type: ignore[attr-defined]
+    for _attempt in range(10):
+        try:
+            if backend.state.name == "ERROR":
+                backend.reconnect()
+            if backend.mcu_state.name == "ESTOP":
+                backend.clear_estop()
+            return
+        except BackendError as exc:
+            print(f"hil_timing: recovering: {exc}", file=sys.stderr)
+
+
 def run_episodes(args: argparse.Namespace) -> dict:
     """N episodes through the env (see the module doc)."""
     import baselines
@@ -107,11 +122,19 @@ def run_episodes(args: argparse.Namespace) -> dict:
             from delta4_env.hardware.onboard import on_mcu_policy
 
             policy = on_mcu_policy(policy, env.backend)
+            env.backend.set_onboard_law(policy.law_params, lead=args.lead)
         if args.stall_ms > 0:
             policy = StallAt(policy, round(args.stall_at / base.dt), args.stall_ms)
         for ep in range(args.episodes):
             t0 = time.perf_counter()
-            res = run_episode(env, policy, seed=ep)
+            try:
+                res = run_episode(env, policy, seed=ep)
+            except BackendError as exc:  # the reset itself failed (e.g. during the approach)
+                rec = {"episode": ep, "completed": False, "steps": 0, "reset_failed": str(exc)}
+                episodes.append(rec)
+                print(json.dumps(rec), file=sys.stderr)
+                _recover(env)
+                continue
             link = env.backend.diagnostics()
             run = getattr(env.backend, "_onboard", None)
             log = list(run.underrun_log) if run is not None else []
@@ -139,9 +162,8 @@ def run_episodes(args: argparse.Namespace) -> dict:
                 }
             episodes.append(rec)
             print(json.dumps({k: v for k, v in rec.items() if k != "link"}), file=sys.stderr)
-            if res.terminated and env.backend.state.name == "ERROR":
-                env.backend.reconnect()
-                env.backend.clear_estop()
+            if res.terminated:
+                _recover(env)
     finally:
         env.close()
         proc.send_signal(signal.SIGTERM)
@@ -185,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--on-mcu", action="store_true", help="the law on the MCU (section 16)")
     ap.add_argument("--duration", type=float, default=None, help="episode length (s)")
     ap.add_argument("--stall-ms", type=float, default=0.0, help="SIGSTOP the host this long")
+    ap.add_argument("--lead", type=int, default=200, help="--on-mcu: reference lead (ms)")
     ap.add_argument("--stall-at", type=float, default=5.0, help="... this far into the episode")
     args = ap.parse_args(argv)
     if args.episodes:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import signal
@@ -669,7 +668,7 @@ def _onboard_host(rig: Rig, law: str = "pid") -> SerialBackend:
 
 
 def test_onboard_law_tracks_and_survives_a_host_stall(rig: Rig) -> None:
-    """PID on the MCU, the host streams 100 ms ahead; a 40 ms host stall costs nothing."""
+    """PID on the MCU, the host streams 200 ms ahead; a 40 ms host stall costs nothing."""
     host = _onboard_host(rig)
     ref = _ramp_reference(rig.plant.joint_state()[0] + 0.02)
     host.reset(ref.q[0], np.zeros(4), np.zeros(4), reference=ref)
@@ -695,7 +694,7 @@ def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
     host.reset(ref.q[0], np.zeros(4), np.zeros(4), reference=ref)
     for _ in range(200):
         host.step(np.zeros(4))
-    time.sleep(0.4)
+    time.sleep(0.6)  # beyond the 200 ms lead, the 5 ms hold and the 50 ms ramp
     with pytest.raises(McuStoppedError, match="fell behind the law's reference buffer"):
         for _ in range(1000):
             host.step(np.zeros(4))
@@ -704,8 +703,9 @@ def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
     assert st.applied_torque == (0.0,) * 4
     log = host._onboard.underrun_log
     assert len(log) == 5 + 49  # hold_periods, then the ramp until its last tick
-    taus = [abs(tau[0]) for *_x, tau in log[5:]]
-    assert all(b <= a + 1e-6 for a, b in itertools.pairwise(taus))
+    lim = DESC.command_full_scale_torque
+    for r, (*_x, tau) in enumerate(log[5:], start=1):  # the r-th ramp tick: factor 1 - r/50
+        assert max(abs(t) for t in tau) <= lim * (1 - r / 50) + 1e-6
 
 
 def test_on_mcu_needs_the_serial_backend_and_a_paper_law() -> None:

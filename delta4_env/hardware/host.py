@@ -152,7 +152,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
     def set_onboard_law(
-        self, params: Any, lead: int = 100, hold_periods: int = 5, ramp_periods: int = 50
+        self, params: Any, lead: int = 200, hold_periods: int = 5, ramp_periods: int = 50
     ) -> None:
         """Run ``params`` (a :class:`~.mcu_law.LawParams`, None: the host's torques) on the MCU
         from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
@@ -354,7 +354,15 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         speed = self.approach_speed or 0.3
         moves = approach_reference(self._ch.q.copy(), q0, self.control_dt, speed)
         try:
-            self._report(run.start(episode.reference, self._retry, approach=moves))
+            try:
+                self._report(run.start(episode.reference, self._retry, approach=moves))
+            except BackendError:
+                ch = self._ch
+                if ch.mcu_state == McuState.ENABLED:
+                    raise
+                n = self.info.watchdog_periods if self.info else 5
+                cause = stop_cause(ch.mcu_state, ch.fault_flags, self.monitor, n, self.control_dt)
+                raise McuStoppedError(f"reset: {cause}", ch.mcu_state, ch.fault_flags) from None
         except BaseException as exc:
             self._fail(exc)
             raise

@@ -30,7 +30,8 @@ if TYPE_CHECKING:
     from delta4_env.hardware.channel import McuChannel
     from delta4_env.trajectories import JointReference
 
-REPORT_TIMEOUT = 0.5  # s: no REPORT for this long while running is a dead link
+REPORT_TIMEOUT = 2.0  # s: no REPORT for this long while running is a dead link (the MCU
+# supervises itself meanwhile: a silent host ends in its underrun ramp, not in torque)
 
 
 class OnboardRun:
@@ -40,7 +41,7 @@ class OnboardRun:
         self,
         channel: McuChannel,
         params: LawParams,
-        lead: int = 100,
+        lead: int = 200,
         hold_periods: int = 5,
         ramp_periods: int = 50,
     ) -> None:
@@ -117,7 +118,7 @@ class OnboardRun:
         )
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused the law {p.law.name}: reply {Reply(st.reply).name}")
-        self._stream(self.lead)
+        self._stream(self.lead)  # the first burst; the lead builds up during the approach
 
         def run_reply(m: Message) -> bool:  # frames are in order: REPORTs after it are this run's
             if m.type == MsgType.STATE:
@@ -128,7 +129,7 @@ class OnboardRun:
         st = ch.request(
             MsgType.RUN,
             run_reply,
-            ch.timeout,
+            max(ch.timeout, 1.0),
             retry,
             "reply to RUN",
             run=1,
@@ -148,8 +149,10 @@ class OnboardRun:
     def episode_steps(self) -> int:
         return len(self.q) - self.offset - 1
 
-    def _stream(self, upto: int) -> None:
-        last = min(upto, len(self.q) - 1)
+    def _stream(self, upto: int, burst: int = 20) -> None:
+        """Send the samples up to index ``upto``, at most ``burst`` now (no long writes: a slow
+        MCU, e.g. the Thumb build under Unicorn, must keep up with the link)."""
+        last = min(upto, len(self.q) - 1, self.sent + burst - 1)
         while self.sent <= last:
             k = self.sent
             self.ch.send(
