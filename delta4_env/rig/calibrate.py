@@ -138,8 +138,8 @@ def rig_from_point(point: Mapping[str, float], mapping: str, payload: float | No
         if any(math.isnan(x) for x in vals):
             raise CalibrationError(f"search point lacks a joint of {name}")
         values[name] = tuple(vals)
-    if "encoder_counts_per_rev" in values:
-        values["encoder_counts_per_rev"] = float(round(values["encoder_counts_per_rev"]))
+    if "encoder_counts_per_rev" in values:  # x4 decoding of the drive's pulse output
+        values["encoder_counts_per_rev"] = 4.0 * round(values["encoder_counts_per_rev"] / 4.0)
     return RigModel(values, frozenset(GROUPS))
 
 
@@ -153,20 +153,22 @@ def point_from_rig(rig: RigModel, space: Sequence[Dim]) -> dict[str, float]:
 
 # ---- simulation ------------------------------------------------------------------------------
 class _Case:
-    """One episode of a batch: a disturbance set and the episode's seed (a Scenario's shape)."""
+    """One episode of a batch: a disturbance set, the episode's seed, its place in the batch
+    (a :class:`~delta4_env.studies.scenarios.Scenario`'s shape)."""
 
-    def __init__(self, dist: Any, seed: int) -> None:
+    def __init__(self, dist: Any, seed: int, tag: int) -> None:
         self.dist = dist
         self.episode_seed = int(seed)
+        self.tag = tag
 
     def disturbances(self) -> Any:
         return self.dist
 
     def as_dict(self) -> dict[str, Any]:
-        return {"scenario": self.episode_seed}
+        return {"scenario": self.tag}
 
 
-def conditions(rig: RigModel, base: RobotDescription, payload: float | None) -> tuple[Any, Any]:
+def conditions(rig: Any, base: RobotDescription, payload: float | None) -> tuple[Any, Any]:
     """(description, disturbances) the env runs the rig with; a known payload on top."""
     desc = rig.description(base)
     dist = rig.disturbances(base)
@@ -176,7 +178,7 @@ def conditions(rig: RigModel, base: RobotDescription, payload: float | None) -> 
 
 
 def simulate(
-    rig: RigModel,
+    rig: Any,
     controllers: Sequence[str],
     seeds: Sequence[int],
     backend: str = "analytic",
@@ -189,20 +191,48 @@ def simulate(
     """Per controller: ``tracking`` (4, per joint), ``sync`` (4, per pair) RMSE in deg, means
     over the episodes seeded ``seeds``; ``saturated_fraction``; ``failed`` (an episode ended
     early); ``episodes``: the per-seed means (tracking, sync)."""
+    return simulate_many(
+        [rig], controllers, seeds, backend, payload=payload, duration=duration, base=base,
+        trajectory=trajectory,
+    )[0]  # fmt: skip
+
+
+def simulate_many(
+    rigs: Sequence[Any],
+    controllers: Sequence[str],
+    seeds: Sequence[int],
+    backend: str = "analytic",
+    *,
+    payload: float | None = None,
+    duration: float | None = None,
+    base: RobotDescription | None = None,
+    trajectory: str = "circle",
+) -> list[dict[str, dict[str, Any]]]:
+    """:func:`simulate` of several rigs that share one command mapping; on the analytic
+    backend all their episodes are one batch."""
     from delta4_env.description import load
     from delta4_env.trajectories import resolve
 
     base = base or load()
-    desc, dist = conditions(rig, base, payload)
+    both = [conditions(r, base, payload) for r in rigs]
+    desc = both[0][0]
+    if any(d != desc for d, _ in both):
+        raise CalibrationError("simulate_many: the rigs must share one description (mapping)")
     T = float(resolve(trajectory).period if duration is None else duration)
     if backend == "analytic":
         from delta4_env.studies import batched
 
-        rows = batched.run_scenarios(
-            [_Case(dist, s) for s in seeds], list(controllers), trajectory, T, desc
-        )
+        cases = [_Case(dist, s, k) for k, (_, dist) in enumerate(both) for s in seeds]
+        rows = batched.run_scenarios(cases, list(controllers), trajectory, T, desc)
     else:
-        rows = _single_env(desc, dist, controllers, seeds, backend, trajectory, T)
+        rows = []
+        for k, (_, dist) in enumerate(both):
+            for row in _single_env(desc, dist, controllers, seeds, backend, trajectory, T):
+                rows.append({**row, "scenario": k})
+    return [_means([r for r in rows if r["scenario"] == k], controllers) for k in range(len(rigs))]
+
+
+def _means(rows: list[dict[str, Any]], controllers: Sequence[str]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]

@@ -31,8 +31,9 @@ def report_markdown(doc: dict[str, Any]) -> str:
         "",
         f"`{doc['command']}`: {doc['trials_finished']} trials, {doc['search_wall_s']:.0f} s "
         f"search, {doc['wall_s']:.0f} s in all; convergence: "
-        f"{'settled' if doc['convergence']['settled'] else 'NOT settled'} "
-        f"({doc['convergence']['criterion']}).",
+        f"{'settled' if doc['convergence']['settled'] else 'NOT settled'}: the best "
+        f"objective improved by {doc['convergence']['improvement_last_quarter']:.1%} over the "
+        f"last {doc['convergence']['last_quarter']} trials ({doc['convergence']['criterion']}).",
         "",
     ]
     for title, side in (

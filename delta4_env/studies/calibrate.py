@@ -39,6 +39,8 @@ SENSITIVITY_KIND = "calibrate_sensitivity"
 RECHECK_BACKEND = "pybullet"
 #: Settled: the best objective improved by less than this fraction over the last quarter.
 SETTLED_FRACTION = 0.02
+#: One-at-a-time points per sensitivity trial (one batch on the analytic backend).
+SENSITIVITY_CHUNK = 10
 #: The best trials whose spread per parameter is reported (fraction of the trials, >= 5).
 TOP_FRACTION = 0.1
 
@@ -158,16 +160,16 @@ def recheck_trial(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def sensitivity_trial(config: dict[str, Any]) -> dict[str, Any]:
+    """A chunk of the one-at-a-time points (one batch on the analytic backend)."""
     c = config["common"]
     targets = tg.Rows.from_config(c["targets"])
-    job = c["jobs"][int(config["index"])]
-    rig = cal.rig_from_point(job["point"], c["mapping"], c["payload"])
-    sim = cal.simulate(
-        rig, targets.controllers, range(c["seeds"]), c["backend"], payload=c["payload"],
+    chunk = c["chunks"][int(config["index"])]
+    rigs = [cal.rig_from_point(c["jobs"][i]["point"], c["mapping"], c["payload"]) for i in chunk]
+    sims = cal.simulate_many(
+        rigs, targets.controllers, range(c["seeds"]), c["backend"], payload=c["payload"],
         duration=c["duration"], base=_base(c),
     )  # fmt: skip
-    score = _score(sim, targets)
-    return {"objective": score["objective"], "log_ratios": score["log_ratios"]}
+    return {"results": [_score(sim, targets) for sim in sims], "jobs": list(chunk)}
 
 
 # ---- the driver ------------------------------------------------------------------------------
@@ -255,9 +257,10 @@ def run(
         recheck = _aggregate_recheck(rc, rc_common, tg.Rows.from_config(common["targets"]))
         best = min(range(len(candidates)), key=lambda k: recheck[k]["fitted_objective"])
         jobs = cal.sensitivity_points(space, candidates[best])
-        se_common = {**common, "jobs": jobs}
+        chunks = [list(r) for r in _chunks(len(jobs), SENSITIVITY_CHUNK)]
+        se_common = {**common, "jobs": jobs, "chunks": chunks}
         se = engine.run_grid(
-            SENSITIVITY_KIND, sensitivity_trial, len(jobs), se_common, out, workers=workers,
+            SENSITIVITY_KIND, sensitivity_trial, len(chunks), se_common, out, workers=workers,
             resume=resume and (out.resolve() / SENSITIVITY_KIND).exists(), progress=progress,
         )  # fmt: skip
         if se.errors or se.missing:
@@ -276,6 +279,10 @@ def run(
 
     write(out, doc)
     return doc
+
+
+def _chunks(n: int, size: int) -> list[range]:
+    return [range(lo, min(n, lo + size)) for lo in range(0, n, size)]
 
 
 def _recheck_options(stored: dict[str, Any]) -> dict[str, Any]:
@@ -348,8 +355,9 @@ def convergence(objectives: list[float]) -> dict[str, Any]:
     return {
         **marks,
         "improvement_last_quarter": gain,
-        "criterion": f"best objective improved by < {SETTLED_FRACTION:.0%} over the last "
-        f"{q} of {n} trials",
+        "last_quarter": q,
+        "criterion": f"the best objective improves by < {SETTLED_FRACTION:.0%} over the last "
+        "quarter of the trials",
         "settled": gain < SETTLED_FRACTION,
         "best_trial": int(np.argmin(objectives)) if n else None,
     }
@@ -365,7 +373,10 @@ def _report(
     trial_order = sorted(search.metrics)  # Ray's trial order (the search's sequence)
     n_top = max(5, int(TOP_FRACTION * len(order)))
     sigma = cal.noise_scale(chosen["search"], fitted)
-    sens = cal.sensitivity(space, jobs, [se.metrics[i] for i in range(len(jobs))], sigma)
+    by_job = {
+        j: r for m in se.metrics.values() for j, r in zip(m["jobs"], m["results"], strict=True)
+    }
+    sens = cal.sensitivity(space, jobs, [by_job[i] for i in range(len(jobs))], sigma)
     doc: dict[str, Any] = {
         "format": 1,
         "command": command_line(stored),

@@ -1,0 +1,195 @@
+"""The rig calibration (delta4_env/rig/calibrate.py, delta4_env/studies/calibrate.py): the
+fit/held-out split is structural, the objective, the space, identifiability, the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+
+import numpy as np
+import pytest
+
+import baselines.paper
+from delta4_env.rig import GROUPS, PARAMETERS, RigModel
+from delta4_env.rig import calibrate as cal
+from delta4_env.rig import targets as tg
+
+PAPER = baselines.paper.tables()
+HELD = ("SPID", "SSMC")
+
+
+class _Guarded(Mapping):
+    """The paper's tables, but reading a held-out row raises."""
+
+    def __init__(self, real):
+        self.real = real
+
+    def __getitem__(self, key):
+        if key in HELD:
+            raise AssertionError(f"the held-out row {key} was read")
+        return self.real[key]
+
+    def __iter__(self):
+        return iter(self.real)
+
+    def __len__(self):
+        return len(self.real)
+
+
+def _stored(**kw):
+    from delta4_env.studies.calibrate import CalibrateConfig
+
+    cfg = CalibrateConfig(fit=["pid", "smc"], trials=2, duration=0.05, recheck_seeds=1, seeds=1)
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    import dataclasses
+
+    return dataclasses.asdict(cfg.validate())
+
+
+def test_fitted_rows_are_the_paper_rows_of_the_fitted_controllers_only():
+    fit = tg.fitted_rows(["smc", "pid"])
+    assert fit.controllers == ("pid", "smc") and len(fit) == 16
+    assert list(fit.rows["smc"]["sync"]) == PAPER["SMC"]["sync_rmse"]
+    held = tg.held_out_rows(["pid", "smc"])
+    assert held.controllers == ("spid", "ssmc") and len(held) == 16
+    assert list(held.rows["ssmc"]["tracking"]) == PAPER["SSMC"]["tracking_rmse"]
+
+
+def test_the_search_configuration_holds_no_held_out_row(monkeypatch):
+    """What every search trial receives: no held-out name, no held-out number; building it
+    with held-out rows that raise on access works."""
+    from delta4_env.studies import calibrate as study
+
+    monkeypatch.setattr(baselines.paper, "tables", lambda: _Guarded(PAPER))
+    common = study.search_common(_stored())
+    text = json.dumps(common).lower()
+    assert "spid" not in text and "ssmc" not in text
+    given = {x for row in common["targets"].values() for v in row.values() for x in v}
+    fitted = {
+        x for c in ("PID", "SMC") for m in ("tracking_rmse", "sync_rmse") for x in PAPER[c][m]
+    }
+    held = {x for c in HELD for m in ("tracking_rmse", "sync_rmse") for x in PAPER[c][m]}
+    assert given == fitted and not given & held
+
+
+@pytest.mark.slow  # ~12 s: the batch loops compile per process
+def test_a_search_trial_never_reads_the_held_out_rows(monkeypatch):
+    """A search trial's result is the same with the real tables and with tables whose
+    held-out rows raise on access (and would be other numbers if read)."""
+    from delta4_env.studies import calibrate as study
+    from delta4_env.studies import engine
+
+    monkeypatch.setattr(engine, "trial_context", dict)
+    space = cal.search_space("rated")
+    common = study.search_common(_stored())
+    point = {**cal.nominal_point(space), "ripple_amplitude_2": 0.05, "coulomb_3": 0.12}
+    first = study.search_trial({**point, "common": common})
+    monkeypatch.setattr(baselines.paper, "tables", lambda: _Guarded(PAPER))
+    second = study.search_trial({**point, "common": study.search_common(_stored())})
+    for key in ("objective", "log_ratios", "saturated_fraction", "failed"):
+        assert first[key] == second[key], key
+    with pytest.raises(AssertionError, match="held-out row"):
+        tg.held_out_rows(["pid", "smc"])
+
+
+def test_the_objective_is_the_mean_squared_log_ratio():
+    fit = tg.fitted_rows(["pid", "smc"])
+    factors = np.linspace(0.5, 2.0, 16)
+    sim, k = {}, 0
+    for c in fit.controllers:
+        sim[c] = {"failed": False}
+        for m in tg.METRICS:
+            sim[c][m] = [x * f for x, f in zip(fit.rows[c][m], factors[k : k + 4], strict=True)]
+            k += 4
+    assert cal.objective(sim, fit) == pytest.approx(float(np.mean(np.log(factors) ** 2)))
+    s = cal.summary(cal.ratios(sim, fit))
+    assert s["median"] == pytest.approx(float(np.median(factors)))
+    assert s["worst"] == pytest.approx(0.5) and s["worst_factor"] == pytest.approx(2.0)
+    assert s["within_1_5x"] == int(np.sum(np.abs(np.log(factors)) <= math.log(1.5)))
+    sim["smc"]["failed"] = True  # an episode that fell counts as 100x on every number
+    assert cal.objective(sim, fit) > 0.5 * math.log(cal.FAILED_RATIO) ** 2
+
+
+def test_the_space_covers_every_parameter_but_the_mapping_and_round_trips(tmp_path):
+    space = cal.search_space("datasheet")
+    per_joint = sum(4 if p.per_joint else 1 for p in PARAMETERS if p.group != "mapping")
+    assert len(space) == per_joint and "torque_at_full_scale" not in {d.param for d in space}
+    assert "tool_mass" not in {d.param for d in cal.search_space("rated", payload=0.2)}
+    point = cal.nominal_point(space)
+    rig = cal.rig_from_point(point, "datasheet", None)
+    assert rig.value("torque_at_full_scale") == 3.8 and rig.groups == frozenset(GROUPS)
+    assert cal.point_from_rig(rig, space) == pytest.approx(point)
+    for d in space:
+        for u in (0.0, 0.37, 1.0):
+            assert d.to_unit(d.from_unit(u)) == pytest.approx(u, abs=1e-12)
+    (tmp_path / "rig.toml").write_text(rig.to_toml())
+    assert RigModel.from_toml(tmp_path / "rig.toml") == rig
+    with pytest.raises(cal.CalibrationError, match="--mapping"):
+        cal.search_space("peak")
+    with pytest.raises(cal.CalibrationError, match="--payload"):
+        cal.check_payload(-1.0)
+
+
+def test_sensitivity_tells_identified_from_unidentifiable_parameters():
+    """A synthetic linear model: log ratios = A u. A dimension with a strong column is
+    identified, a zero column is not identifiable, two equal columns are correlated and
+    neither is identified alone."""
+    space = cal.search_space("rated")[:4]  # masses scale, tool, delay, lag
+    rng = np.random.default_rng(0)
+    A = np.zeros((16, 4))
+    A[:, 0] = rng.normal(0, 2.0, 16)  # strong
+    A[:, 2] = A[:, 3] = rng.normal(0, 0.3, 16)  # degenerate pair; column 1: nothing
+    center = {d.key: d.from_unit(0.5) for d in space}
+    jobs = cal.sensitivity_points(space, center)
+    results = []
+    for job in jobs:
+        u = np.array([d.to_unit(job["point"][d.key]) for d in space])
+        lr = A @ u
+        results.append({"log_ratios": lr.tolist(), "objective": float(np.mean(lr**2))})
+    sens = cal.sensitivity(space, jobs, results, [0.05] * 16)
+    dims = sens["dimensions"]
+    np.testing.assert_allclose(dims[space[0].key]["jacobian"], A[:, 0], atol=1e-9)
+    assert dims[space[0].key]["verdict"] == "identified"
+    assert dims[space[1].key]["verdict"] == "not identifiable"
+    assert dims[space[2].key]["shrink"] > dims[space[0].key]["shrink"]
+    pair = {space[2].key, space[3].key}
+    assert any({a, b} == pair and c < -0.5 for a, b, c in sens["correlated"])
+    assert sens["directions"] == 2
+
+
+def test_convergence_reports_whether_the_search_settled():
+    from delta4_env.studies.calibrate import convergence
+
+    c = convergence([5.0, 3.0, 2.0, 1.0] + [1.0] * 12)
+    assert c["settled"] and c["best_trial"] == 3 and c["after_100pct"] == 1.0
+    c = convergence([5.0] * 12 + [4.0, 3.0, 2.0, 1.0])
+    assert not c["settled"] and c["improvement_last_quarter"] == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--fit", "pid,fuzzy"], "not a row of the paper's tables"),
+        (["--fit", "pid,spid,smc,ssmc"], "leave at least one controller out"),
+        (["--mapping", "peak"], "invalid choice"),
+        (["--payload", "-1"], "--payload must be a mass"),
+        (["--trials", "0"], "--trials must be an integer >= 1"),
+        (["--recheck-seeds", "3"], "--recheck-seeds must be >= 5"),
+        (["--backend", "bogus"], "bogus"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, argv, needle):
+    from delta4_env.cli import main
+
+    if "calibrate" not in main.SUBCOMMANDS:
+        monkeypatch.setattr(main, "SUBCOMMANDS", (*main.SUBCOMMANDS, "calibrate"))
+    try:
+        code = main.main(["calibrate", "--out", str(tmp_path / "c"), "--quiet", *argv])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "c").exists()
