@@ -117,6 +117,14 @@ def test_the_space_covers_every_parameter_but_the_mapping_and_round_trips(tmp_pa
     per_joint = sum(4 if p.per_joint else 1 for p in PARAMETERS if p.group != "mapping")
     assert len(space) == per_joint and "torque_at_full_scale" not in {d.param for d in space}
     assert "tool_mass" not in {d.param for d in cal.search_space("rated", payload=0.2)}
+    fixed = cal.parse_fixed(["encoder_counts_per_rev=16000", "coulomb=0.01,0.02,0.03,0.04"])
+    known = cal.search_space("rated", fixed=fixed)
+    assert {d.param for d in known} == {d.param for d in space} - {
+        "encoder_counts_per_rev",
+        "coulomb",
+    }
+    rig = cal.rig_from_point(cal.nominal_point(known), "rated", None, fixed)
+    assert rig.value("coulomb") == (0.01, 0.02, 0.03, 0.04)
     point = cal.nominal_point(space)
     rig = cal.rig_from_point(point, "datasheet", None)
     assert rig.value("torque_at_full_scale") == 3.8 and rig.groups == frozenset(GROUPS)
@@ -178,6 +186,11 @@ def test_convergence_reports_whether_the_search_settled():
         (["--trials", "0"], "--trials must be an integer >= 1"),
         (["--recheck-seeds", "3"], "--recheck-seeds must be >= 5"),
         (["--backend", "bogus"], "bogus"),
+        (["--fix", "coulomb"], "expected NAME=VALUE"),
+        (["--fix", "coulomb=9"], "outside"),
+        (["--fix", "nosuch=1"], "unknown rig parameter"),
+        (["--fix", "torque_at_full_scale=2"], "set by --mapping"),
+        (["--fix", "tool_mass=0.01", "--payload", "0.1"], "give the known tool once"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, argv, needle):

@@ -2,7 +2,8 @@
 
     delta4 calibrate --fit pid,smc --out DIR [--trials N] [--mapping rated|datasheet]
                      [--payload KG] [--backend B] [--seeds K] [--recheck-seeds K]
-                     [--candidates K] [--seed S] [--duration S] [--description TOML]
+                     [--candidates K] [--fix NAME=VALUE ...] [--seed S] [--duration S]
+                     [--description TOML]
                      [--address HOST:PORT] [--workers K] [--resume] [--json] [--quiet]
 
 Writes DIR/calibration.json (printed with ``--json``), DIR/preset.toml (a rig file:
@@ -58,6 +59,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--candidates", type=int, default=3, help="best distinct points re-checked (default 3)"
     )
+    p.add_argument(
+        "--fix",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a known rig parameter, not searched (repeatable; per joint: 4 comma-separated "
+        "values), e.g. --fix encoder_counts_per_rev=16000",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
     p.add_argument(
         "--duration",
@@ -101,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         duration=args.duration,
         seed=args.seed,
         description=args.description,
+        fixed=args.fix,
     )
     doc = calibrate.run(
         config,

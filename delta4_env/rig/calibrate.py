@@ -5,7 +5,8 @@ sensitivity (the study around it: :mod:`delta4_env.studies.calibrate`).
   :data:`delta4_env.rig.parameters.PARAMETERS` within its sourced range, one dimension per
   joint for the per-joint ones, except the command mapping (fixed by ``mapping``: the manual's
   default ``datasheet`` = 3.8 N m at 8 V, or ``rated`` = 1.3 N m at 8 V) and, when the rig
-  carries a known payload, the unknown tool. Log-scale parameters are searched on a log scale.
+  carries a known payload, the unknown tool, and any parameter given as known (``--fix``).
+  Log-scale parameters are searched on a log scale.
 - **Simulation** (:func:`simulate`): Table 1's gains of each controller on the paper's circle
   (eq 36), one episode per seed (the seed draws the motors' ripple phases), the per-joint
   tracking RMSE and per-pair synchronization RMSE (eq 37, deg) averaged over the seeds. On the
@@ -97,12 +98,51 @@ class Dim:
         return self.low + u * (self.high - self.low)
 
 
-def search_space(mapping: str, payload: float | None = None) -> list[Dim]:
-    """The dimensions of a calibration (see the module docstring)."""
+def parse_fixed(specs: Sequence[str] | Mapping[str, Any] | None) -> dict[str, Any]:
+    """``--fix NAME=VALUE`` (a known parameter, not searched; VALUE one number or, per joint,
+    4 comma-separated ones), validated against the table's ranges."""
+    if not specs:
+        return {}
+    if isinstance(specs, Mapping):
+        items = list(specs.items())
+    else:
+        items = []
+        for spec in specs:
+            name, sep, text = str(spec).partition("=")
+            try:
+                vals = [float(x) for x in text.split(",")] if sep else []
+            except ValueError:
+                vals = []
+            if not vals:
+                raise CalibrationError(f"--fix {spec!r}: expected NAME=VALUE, e.g. coulomb=0.05")
+            items.append((name.strip(), vals[0] if len(vals) == 1 else vals))
+    out: dict[str, Any] = {}
+    for name, value in items:
+        p = BY_NAME.get(name)
+        if p is not None and p.group == "mapping":
+            raise CalibrationError(f"--fix {name}: the mapping is set by --mapping")
+        try:
+            RigModel({name: value})
+        except Delta4Error as exc:
+            raise CalibrationError(f"--fix: {exc}") from None
+        out[name] = list(value) if isinstance(value, list | tuple) else float(value)
+    return out
+
+
+def search_space(
+    mapping: str, payload: float | None = None, fixed: Mapping[str, Any] | None = None
+) -> list[Dim]:
+    """The dimensions of a calibration (see the module docstring); ``fixed`` parameters are
+    known, not searched."""
     check_mapping(mapping)
+    fixed = fixed or {}
+    if payload is not None and "tool_mass" in fixed:
+        raise CalibrationError("--fix tool_mass and --payload: give the known tool once")
     dims = []
     for p in PARAMETERS:
         if p.group == "mapping" or (p.name == "tool_mass" and payload is not None):
+            continue
+        if p.name in fixed:
             continue
         joints: Sequence[int | None] = range(4) if p.per_joint else [None]
         for j in joints:
@@ -120,9 +160,15 @@ def nominal_point(space: Sequence[Dim]) -> dict[str, float]:
     return out
 
 
-def rig_from_point(point: Mapping[str, float], mapping: str, payload: float | None) -> RigModel:
-    """The rig of a point of the space (every group on)."""
+def rig_from_point(
+    point: Mapping[str, float],
+    mapping: str,
+    payload: float | None,
+    fixed: Mapping[str, Any] | None = None,
+) -> RigModel:
+    """The rig of a point of the space (every group on), with the ``fixed`` parameters."""
     values: dict[str, Any] = {"torque_at_full_scale": check_mapping(mapping)}
+    values.update({k: tuple(v) if isinstance(v, list) else v for k, v in (fixed or {}).items()})
     if payload is not None:
         values["tool_mass"] = 0.0  # a known payload rides on top (:func:`conditions`)
     per: dict[str, list[float]] = {}

@@ -61,11 +61,14 @@ class CalibrateConfig:
     seed: int = 0  # TPE's seed
     recheck_backend: str = RECHECK_BACKEND
     description: str | None = None  # base robot description (None: the shipped one)
+    fixed: dict[str, Any] = dataclasses.field(default_factory=dict)  # known, not searched
 
     def validate(self) -> CalibrateConfig:
         self.fit = list(tg.parse_fit(self.fit))
         cal.check_mapping(self.mapping)
         self.payload = cal.check_payload(self.payload)
+        self.fixed = cal.parse_fixed(self.fixed)
+        cal.search_space(self.mapping, self.payload, self.fixed)
         for name in ("trials", "seeds", "recheck_seeds", "candidates"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -109,8 +112,8 @@ def search_trial(config: dict[str, Any]) -> dict[str, Any]:
     t0 = time.time()
     c = config["common"]
     targets = tg.Rows.from_config(c["targets"])
-    space = cal.search_space(c["mapping"], c["payload"])
-    rig = cal.rig_from_point(_point(config, space), c["mapping"], c["payload"])
+    space = cal.search_space(c["mapping"], c["payload"], c.get("fixed"))
+    rig = cal.rig_from_point(_point(config, space), c["mapping"], c["payload"], c.get("fixed"))
     sim = cal.simulate(
         rig, targets.controllers, range(c["seeds"]), c["backend"], payload=c["payload"],
         duration=c["duration"], base=_base(c),
@@ -151,7 +154,9 @@ def recheck_trial(config: dict[str, Any]) -> dict[str, Any]:
     """Every paper controller on one candidate (simulated, whatever is fitted or held out)."""
     c = config["common"]
     job = recheck_jobs(c)[int(config["index"])]
-    rig = cal.rig_from_point(c["candidates"][job["candidate"]], c["mapping"], c["payload"])
+    rig = cal.rig_from_point(
+        c["candidates"][job["candidate"]], c["mapping"], c["payload"], c.get("fixed")
+    )
     sim = cal.simulate(
         rig, tg.PAPER_CONTROLLERS, job["seeds"], job["backend"], payload=c["payload"],
         duration=c["duration"], base=_base(c),
@@ -164,7 +169,10 @@ def sensitivity_trial(config: dict[str, Any]) -> dict[str, Any]:
     c = config["common"]
     targets = tg.Rows.from_config(c["targets"])
     chunk = c["chunks"][int(config["index"])]
-    rigs = [cal.rig_from_point(c["jobs"][i]["point"], c["mapping"], c["payload"]) for i in chunk]
+    rigs = [
+        cal.rig_from_point(c["jobs"][i]["point"], c["mapping"], c["payload"], c.get("fixed"))
+        for i in chunk
+    ]
     sims = cal.simulate_many(
         rigs, targets.controllers, range(c["seeds"]), c["backend"], payload=c["payload"],
         duration=c["duration"], base=_base(c),
@@ -183,6 +191,7 @@ def search_common(stored: dict[str, Any]) -> dict[str, Any]:
         "backend": stored["backend"],
         "duration": stored["duration"],
         "description": stored["description"],
+        "fixed": stored["fixed"],
     }
 
 
@@ -221,7 +230,7 @@ def run(
         stored = engine.prepare_dir(out, KIND, dataclasses.asdict(config), resume)
         if cluster.address is None:
             engine.warm_caches()
-        space = cal.search_space(stored["mapping"], stored["payload"])
+        space = cal.search_space(stored["mapping"], stored["payload"], stored["fixed"])
         common = search_common(stored)
         param_space: dict[str, Any] = {
             d.key: (tune.loguniform if d.log else tune.uniform)(d.low, d.high) for d in space
@@ -369,7 +378,9 @@ def _report(
     fitted = tg.fitted_rows(stored["fit"])
     held = tg.held_out_rows(stored["fit"])  # the first and only read of the held-out rows
     chosen = recheck[best]
-    rig = cal.rig_from_point(candidates[best], stored["mapping"], stored["payload"])
+    rig = cal.rig_from_point(
+        candidates[best], stored["mapping"], stored["payload"], stored["fixed"]
+    )
     trial_order = sorted(search.metrics)  # Ray's trial order (the search's sequence)
     n_top = max(5, int(TOP_FRACTION * len(order)))
     sigma = cal.noise_scale(chosen["search"], fitted)
@@ -398,7 +409,7 @@ def _report(
         "wall_s": round(wall, 1),
         "search_wall_s": round(search.wall_s, 1),
         "objective": "mean over the fitted numbers of log(sim / paper)^2",
-        "parameters": _parameters(rig, space),
+        "parameters": _parameters(rig, space, stored["fixed"]),
         "point": candidates[best],
         "chosen_candidate": best,
         "search_objective": float(search.metrics[order[0]]["objective"]),
@@ -446,7 +457,7 @@ def _side(chosen: dict[str, Any], rows: tg.Rows) -> dict[str, Any]:
     return out
 
 
-def _parameters(rig: Any, space: list[cal.Dim]) -> dict[str, Any]:
+def _parameters(rig: Any, space: list[cal.Dim], fixed: dict[str, Any]) -> dict[str, Any]:
     searched = {d.param for d in space}
     return {
         p.name: {
@@ -456,6 +467,7 @@ def _parameters(rig: Any, space: list[cal.Dim]) -> dict[str, Any]:
             "unit": p.unit,
             "group": p.group,
             "searched": p.name in searched,
+            "fixed": p.name in fixed,
             "source": p.source,
         }
         for p in PARAMETERS
@@ -473,6 +485,9 @@ def command_line(stored: dict[str, Any]) -> str:
         parts.append(f"--payload {stored['payload']:g}")
     if stored["duration"] is not None:
         parts.append(f"--duration {stored['duration']:g}")
+    for name, v in stored["fixed"].items():
+        text = ",".join(f"{x:g}" for x in v) if isinstance(v, list) else f"{v:g}"
+        parts.append(f"--fix {name}={text}")
     return " ".join(parts)
 
 
