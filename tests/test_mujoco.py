@@ -164,9 +164,9 @@ def test_the_fast_gap_is_mujocos_own_site_gap(backend):
     assert fast == pytest.approx(sites, rel=1e-9)
 
 
-def circle_closure(trajectory, duration: float) -> tuple[float, float, int]:
+def circle_closure(trajectory, duration: float, disturbance: str) -> tuple[float, float, int]:
     env = Delta4TrackEnv(
-        trajectory=trajectory, duration=duration, backend="mujoco", disturbance="none"
+        trajectory=trajectory, duration=duration, backend="mujoco", disturbance=disturbance
     )
     try:
         obs, _ = env.reset(seed=0)
@@ -185,15 +185,19 @@ def circle_closure(trajectory, duration: float) -> tuple[float, float, int]:
 
 
 @pytest.mark.parametrize(
-    ("period", "bound"),
-    [(10.0, 0.5e-6), (2.0, 5e-6)],  # measured 4.9e-8 m and 4.3e-7 m
-    ids=["paper-circle", "circle-5x"],
+    ("period", "disturbance", "bound"),
+    [
+        (10.0, "none", 0.5e-6),  # measured 4.9e-8 m
+        (2.0, "none", 5e-6),  # measured 4.3e-7 m
+        (10.0, "paper-rig", 25e-6),  # measured 9e-6 m (friction implicit, see the package)
+    ],
+    ids=["paper-circle", "circle-5x", "paper-circle-paper-rig"],
 )
-def test_loop_gap_on_the_circle(period: float, bound: float):
-    """The issue's requirement is < 0.05 mm on both; the solver settings give 1000x less."""
+def test_loop_gap_on_the_circle(period: float, disturbance: str, bound: float):
+    """The issue's requirement is < 0.05 mm; the solver settings give 5-1000x less."""
     traj = "circle" if period == 10.0 else trajectories.circle(period=period)
-    worst, worst_e, steps = circle_closure(traj, period)
-    print(f"\ncircle T = {period} s: max loop gap {worst * 1e3:.2e} mm over {steps} steps")
+    worst, worst_e, steps = circle_closure(traj, period, disturbance)
+    print(f"\ncircle T = {period} s, {disturbance}: max loop gap {worst * 1e3:.2e} mm")
     assert steps == round(period * 1000)
     assert worst < bound
     assert math.degrees(worst_e) < 2.0  # the PD tracks: the test really follows the circle

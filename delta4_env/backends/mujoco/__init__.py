@@ -25,8 +25,13 @@ Solver settings (measured on this mechanism; the tests hold the figures):
   (the requirement: < 0.05 mm); a softer solimp (0.9, 0.95) gave 0.019 mm, solref 4 h 0.07 mm;
 - **friction** linearly implicit: the loss slope d tau_f / d dq becomes the hinge's joint
   damping for the step, which MuJoCo's Euler integrates implicitly (``eulerdamp``), the applied
-  torque being tau - tau_f + slope dq: the scheme of the analytic kernel, stable for the stiff
-  Coulomb slope near dq = 0 (0.19 % against 0.43 % explicit, open loop with paper-rig friction);
+  torque being tau - tau_f + slope dq: the scheme of the analytic kernel. Explicit friction
+  chatters where the Coulomb slope is stiff (0.2 N*m over v_s = 2 mm/s: velocity spread 8.6e-3
+  rad/s, creep 3x the law's; implicit: 8e-8 rad/s, the law's creep). The price: MuJoCo solves
+  the constraints with M, not M + h D, so with friction the loops open a little more: 0.009 mm
+  on the paper circle under paper-rig (explicit: 4.5e-5 mm; PyBullet 0.006 mm), within the
+  0.05 mm budget. ``integrator="discrete"`` solves the constraints in the metric M + h D
+  (measured 5.9e-5 mm under paper-rig, the same open-loop accuracy) at ~1.6x the step cost;
 - no contacts (``contact`` disabled, visual geoms only), no joint damping, no limits, and
   ``autoreset`` off: a diverged state (MuJoCo's own bad qpos/qvel/qacc warnings) raises
   :class:`~delta4_env.errors.PhysicsError` instead of being silently reset; MuJoCo's warnings
