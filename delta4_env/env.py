@@ -433,7 +433,8 @@ class Delta4Env(gym.Env):
                     f"this delta4 environment cannot be pickled: its {key} argument {value!r} "
                     f"cannot ({exc}); pass a name or 'module:attr' instead"
                 ) from None
-        return (_rebuild, (type(self), self._spec, self._episode_state()))
+        extras = {"spec": self.__dict__["spec"]} if "spec" in self.__dict__ else {}  # gym.make's
+        return (_rebuild, (type(self), self._spec, self._episode_state(), extras))
 
     def close(self) -> None:
         """Release the backend. Calling it twice is a no-op."""
@@ -467,10 +468,17 @@ class Delta4TrackEnv(Delta4Env):
         )
 
 
-def _rebuild(cls: type[Delta4Env], spec: dict[str, Any], episode: dict[str, Any] | None):
-    """A new env from constructor arguments, put into ``episode``'s state (see __deepcopy__)."""
+def _rebuild(
+    cls: type[Delta4Env],
+    spec: dict[str, Any],
+    episode: dict[str, Any] | None,
+    extras: dict[str, Any] | None = None,
+) -> Delta4Env:
+    """A new env from constructor arguments, put into ``episode``'s state (see __deepcopy__);
+    ``extras``: attributes set from outside (gym.make's ``spec``)."""
     env = cls.__new__(cls)
     Delta4Env.__init__(env, **spec)
+    env.__dict__.update(extras or {})
     if episode is None:
         return env
     rng = np.random.Generator(getattr(np.random, episode["rng"]["bit_generator"])())

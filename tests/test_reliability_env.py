@@ -76,11 +76,28 @@ def test_copies_before_reset_and_of_gym_make_wrappers():
     wrapped.step(np.zeros(4, dtype=np.float32))
     for other in (copy.deepcopy(wrapped), pickle.loads(pickle.dumps(wrapped))):
         assert other.unwrapped is not wrapped.unwrapped and other.unwrapped._k == 1
+        assert other.unwrapped.spec.id == "Delta4Track-v0"
         a, b = wrapped.unwrapped.backend.joint_state()[0], other.unwrapped.backend.joint_state()[0]
         np.testing.assert_array_equal(a, b)
         other.close()
     for env in (twin, fresh, wrapped):
         env.close()
+
+
+def test_the_reach_task_copies_too():
+    env = gym.make("delta4_env:Delta4Reach-v0", backend="analytic")
+    env.reset(seed=4)
+    for _ in range(20):
+        env.step(np.zeros(4, dtype=np.float32))
+    twin, clone = copy.deepcopy(env), pickle.loads(pickle.dumps(env))
+    action = np.full(4, 0.1, dtype=np.float32)
+    ref = env.step(action)
+    for other in (twin, clone):
+        out = other.step(action)
+        np.testing.assert_array_equal(out[0], ref[0])
+        assert out[1] == ref[1]
+        other.close()
+    env.close()
 
 
 def test_what_cannot_be_copied_is_a_clear_type_error():
