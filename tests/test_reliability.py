@@ -269,3 +269,23 @@ def test_sigterm_stops_at_a_step_with_a_checkpoint_and_resume_is_bit_exact(tmp_p
     assert dw == 0.0 and a.pos == b.pos == STEPS // 2
     np.testing.assert_array_equal(a.observations, b.observations)
     np.testing.assert_array_equal(a.actions, b.actions)
+
+
+def test_resume_refuses_another_env_count_or_a_changed_option(big, tmp_path):
+    from agents.config import ConfigError
+
+    base, hp = big
+    run = tmp_path / "run"
+    shutil.copytree(base / "uninterrupted", run)
+    before = {p: p.stat().st_mtime for p in run.rglob("*")}
+    with pytest.raises(
+        ConfigError, match="taken with 1 training envs, this run has 2: pass --n-envs 1"
+    ):
+        _train(run, hp, n_envs=2, resume=True)
+    config = _config(run, hp)
+    config.alpha = 0.1
+    from agents.training import train
+
+    with pytest.raises(ConfigError, match=r"--resume: alpha = 0\.1 differs from the run in"):
+        train(config, resume=True, hyperparameter_file=hp)
+    assert {p: p.stat().st_mtime for p in run.rglob("*")} == before
