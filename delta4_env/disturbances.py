@@ -148,6 +148,11 @@ def preset(name: str | Disturbances) -> Disturbances:
     """A preset by name (or a :class:`Disturbances` passed through)."""
     if isinstance(name, Disturbances):
         return name
+    if not isinstance(name, str):
+        raise ValueError(
+            f"disturbance must be a preset name ({', '.join(PRESETS)}) or a Disturbances, "
+            f"got {name!r}"
+        )
     try:
         return PRESETS[name]
     except KeyError:
