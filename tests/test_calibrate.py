@@ -167,6 +167,12 @@ def test_sensitivity_tells_identified_from_unidentifiable_parameters():
     assert sens["directions"] == 2
 
 
+def test_the_saturation_constraint_is_a_penalty_above_its_limit():
+    assert cal.penalized(0.3, 0.9, None) == 0.3
+    assert cal.penalized(0.3, 0.4, 0.5) == 0.3
+    assert cal.penalized(0.3, 0.9, 0.5) == pytest.approx(0.3 + cal.SATURATION_PENALTY * 0.4)
+
+
 def test_convergence_reports_whether_the_search_settled():
     from delta4_env.studies.calibrate import convergence
 
@@ -187,6 +193,7 @@ def test_convergence_reports_whether_the_search_settled():
         (["--recheck-seeds", "3"], "--recheck-seeds must be >= 5"),
         (["--backend", "bogus"], "bogus"),
         (["--fix", "coulomb"], "expected NAME=VALUE"),
+        (["--max-saturation", "0"], "--max-saturation must be a fraction"),
         (["--fix", "coulomb=9"], "outside"),
         (["--fix", "nosuch=1"], "unknown rig parameter"),
         (["--fix", "torque_at_full_scale=2"], "set by --mapping"),
@@ -206,3 +213,46 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, argv, n
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.slow  # ~60-120 s: Ray, the batch loops' compile, PyBullet episodes
+def test_calibrate_end_to_end_writes_a_loadable_preset_and_resumes(tmp_path, monkeypatch):
+    """A 3-trial calibration on 0.2 s episodes: calibration.json holds the 16 fitted and the
+    16 held-out ratios on both backends, the parameters within their ranges, the sensitivity;
+    preset.toml is a rig file whose values are the chosen point; --resume of the finished
+    study reruns no trial; a new study into the same directory is refused."""
+    from delta4_env.cli import main
+
+    if "calibrate" not in main.SUBCOMMANDS:
+        monkeypatch.setattr(main, "SUBCOMMANDS", (*main.SUBCOMMANDS, "calibrate"))
+    out = tmp_path / "cal"
+    argv = [
+        "calibrate", "--out", str(out), "--trials", "3", "--duration", "0.2", "--seeds", "1",
+        "--recheck-seeds", "2", "--candidates", "2", "--quiet",
+    ]  # fmt: skip
+    assert main.main(argv) == 0
+    doc = json.loads((out / "calibration.json").read_text())
+    assert doc["trials_finished"] == 3 and doc["fit"] == ["pid", "smc"]
+    assert doc["held_out"] == ["spid", "ssmc"]
+    for side in ("fitted", "held_out_prediction"):
+        for role in ("search", "recheck"):
+            s = doc[side][role]
+            assert s["numbers"] == 16 and all(
+                x > 0 for r in s["ratios"].values() for v in r.values() for x in v
+            )
+    for name, p in doc["parameters"].items():
+        for v in p["value"] if isinstance(p["value"], list) else [p["value"]]:
+            assert p["low"] <= v <= p["high"], name
+    assert doc["parameters"]["torque_at_full_scale"]["value"] == 1.3
+    assert set(doc["sensitivity"]["dimensions"]) == set(doc["point"])
+    rig = RigModel.from_toml(out / "preset.toml")
+    space = cal.search_space("rated")
+    chosen = cal.rig_from_point(doc["point"], "rated", None)
+    assert cal.point_from_rig(rig, space) == pytest.approx(
+        cal.point_from_rig(chosen, space), rel=1e-5
+    )
+    assert main.main([*argv, "--resume"]) == 0
+    again = json.loads((out / "calibration.json").read_text())
+    assert again["trials_run"] == 0 and again["point"] == doc["point"]
+    assert main.main(argv) == 2  # a study is there: refused, nothing overwritten
+    assert json.loads((out / "calibration.json").read_text())["point"] == doc["point"]

@@ -2,7 +2,8 @@
 
     delta4 calibrate --fit pid,smc --out DIR [--trials N] [--mapping rated|datasheet]
                      [--payload KG] [--backend B] [--seeds K] [--recheck-seeds K]
-                     [--candidates K] [--fix NAME=VALUE ...] [--seed S] [--duration S]
+                     [--candidates K] [--fix NAME=VALUE ...] [--max-saturation F]
+                     [--seed S] [--duration S]
                      [--description TOML]
                      [--address HOST:PORT] [--workers K] [--resume] [--json] [--quiet]
 
@@ -67,6 +68,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="a known rig parameter, not searched (repeatable; per joint: 4 comma-separated "
         "values), e.g. --fix encoder_counts_per_rev=16000",
     )
+    p.add_argument(
+        "--max-saturation",
+        type=float,
+        default=None,
+        metavar="F",
+        help="constraint: the fitted controllers' fraction of steps at the 8 V full scale at "
+        "most F (a penalty of 10 per unit above); default: none",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the TPE sampler (default 0)")
     p.add_argument(
         "--duration",
@@ -111,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         description=args.description,
         fixed=args.fix,
+        max_saturation=args.max_saturation,
     )
     doc = calibrate.run(
         config,

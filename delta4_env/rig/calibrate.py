@@ -39,6 +39,8 @@ from delta4_env.rig.targets import METRICS, Rows
 MAPPINGS: dict[str, float] = {"datasheet": 3.8, "rated": 1.3}
 #: The sim/paper ratio an episode that ended early (fell, diverged) counts as.
 FAILED_RATIO = 100.0
+#: Objective added per unit of saturated fraction above ``max_saturation`` (a constraint).
+SATURATION_PENALTY = 10.0
 #: One-at-a-time step of the sensitivity analysis, as a fraction of each dimension's range.
 STEP = 0.05
 #: Verdicts of :func:`sensitivity`: posterior std / prior std below / above these.
@@ -335,6 +337,15 @@ def objective(sim: Mapping[str, Mapping[str, Any]], targets: Rows) -> float:
     """Mean over the numbers of ``targets`` of log(sim / paper)^2."""
     logs = np.log(flat(ratios(sim, targets)))
     return float(np.mean(logs**2))
+
+
+def penalized(value: float, saturated: float, limit: float | None) -> float:
+    """``value`` plus :data:`SATURATION_PENALTY` per unit of the fitted controllers' saturated
+    fraction above ``limit`` (None: no constraint). The constraint states a physical prior:
+    the rig's analog commands are not pinned at their full scale most of the time."""
+    if limit is None:
+        return value
+    return value + SATURATION_PENALTY * max(0.0, saturated - limit)
 
 
 def summary(r: Mapping[str, Mapping[str, Sequence[float]]]) -> dict[str, Any]:

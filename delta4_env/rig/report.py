@@ -59,6 +59,18 @@ def report_markdown(doc: dict[str, Any]) -> str:
                 f"{s['mean_sq_log']:.4f}",
                 "",
             ]
+    sat = doc["saturated_fraction"]["recheck"]
+    lines += [
+        "Fraction of control steps with a joint at the 8 V full scale "
+        f"({doc['recheck_backend']}): "
+        + ", ".join(f"{c.upper()} {v:.2f}" for c, v in sat.items())
+        + (
+            f"; constraint on the fitted controllers: <= {doc['max_saturation']:g}"
+            if doc.get("max_saturation") is not None
+            else "; no constraint"
+        ),
+        "",
+    ]
     lines += [
         "## Parameters",
         "",

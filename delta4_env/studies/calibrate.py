@@ -62,12 +62,18 @@ class CalibrateConfig:
     recheck_backend: str = RECHECK_BACKEND
     description: str | None = None  # base robot description (None: the shipped one)
     fixed: dict[str, Any] = dataclasses.field(default_factory=dict)  # known, not searched
+    max_saturation: float | None = None  # constraint on the fitted controllers' saturation
 
     def validate(self) -> CalibrateConfig:
         self.fit = list(tg.parse_fit(self.fit))
         cal.check_mapping(self.mapping)
         self.payload = cal.check_payload(self.payload)
         self.fixed = cal.parse_fixed(self.fixed)
+        m = self.max_saturation
+        if m is not None and not (
+            isinstance(m, int | float) and not isinstance(m, bool) and 0.0 < m <= 1.0
+        ):
+            raise engine.StudyError(f"--max-saturation must be a fraction in (0, 1], got {m!r}")
         cal.search_space(self.mapping, self.payload, self.fixed)
         for name in ("trials", "seeds", "recheck_seeds", "candidates"):
             v = getattr(self, name)
@@ -119,10 +125,12 @@ def search_trial(config: dict[str, Any]) -> dict[str, Any]:
         duration=c["duration"], base=_base(c),
     )  # fmt: skip
     score = _score(sim, targets)
+    saturated = max(s["saturated_fraction"] for s in sim.values())
     return {
-        "objective": score["objective"],
+        "objective": cal.penalized(score["objective"], saturated, c.get("max_saturation")),
+        "raw_objective": score["objective"],
         "log_ratios": score["log_ratios"],
-        "saturated_fraction": max(s["saturated_fraction"] for s in sim.values()),
+        "saturated_fraction": saturated,
         "failed": any(s["failed"] for s in sim.values()),
         "trial_wall_s": time.time() - t0,
         **engine.trial_context(),
@@ -192,6 +200,7 @@ def search_common(stored: dict[str, Any]) -> dict[str, Any]:
         "duration": stored["duration"],
         "description": stored["description"],
         "fixed": stored["fixed"],
+        "max_saturation": stored["max_saturation"],
     }
 
 
@@ -247,8 +256,13 @@ def run(
                 f"{len(search.errors)} trial(s) failed (first: {search.errors[0]}); "
                 "continue with --resume"
             )
-        if not search.metrics:
-            raise engine.StudyError("no trial finished; continue with --resume")
+        finished = {i: m for i, m in search.metrics.items() if "objective" in m}
+        if len(finished) < stored["trials"]:
+            raise engine.StudyError(
+                f"the search stopped after {len(finished)} of {stored['trials']} trials; "
+                "continue with --resume"
+            )
+        search.metrics = finished
         order = sorted(search.metrics, key=lambda i: search.metrics[i]["objective"])
         candidates = _distinct(
             [_point(search.configs[i], space) for i in order], space, stored["candidates"]
@@ -343,8 +357,14 @@ def _aggregate_recheck(rc: engine.GridResult, common: dict, fitted: tg.Rows) -> 
                     if j["candidate"] == k and j["role"] == role
                 ]
             )
-        entry["fitted_objective"] = cal.objective(entry["recheck"], fitted)
-        entry["fitted_objective_search_backend"] = cal.objective(entry["search"], fitted)
+        limit = common.get("max_saturation")
+        for role, key in (
+            ("recheck", "fitted_objective"),
+            ("search", "fitted_objective_search_backend"),
+        ):
+            sat = max(entry[role][c]["saturated_fraction"] for c in fitted.controllers)
+            entry[key + "_raw"] = cal.objective(entry[role], fitted)
+            entry[key] = cal.penalized(entry[key + "_raw"], sat, limit)
         res.append(entry)
     return res
 
@@ -409,6 +429,7 @@ def _report(
         "wall_s": round(wall, 1),
         "search_wall_s": round(search.wall_s, 1),
         "objective": "mean over the fitted numbers of log(sim / paper)^2",
+        "max_saturation": stored.get("max_saturation"),
         "parameters": _parameters(rig, space, stored["fixed"]),
         "point": candidates[best],
         "chosen_candidate": best,
@@ -424,6 +445,7 @@ def _report(
             {
                 "fitted_objective_recheck": r["fitted_objective"],
                 "fitted_objective_search": r["fitted_objective_search_backend"],
+                "fitted_objective_recheck_unpenalized": r["fitted_objective_raw"],
                 "held_out_mean_sq_log_recheck": cal.summary(cal.ratios(r["recheck"], held))[
                     "mean_sq_log"
                 ],
@@ -485,6 +507,8 @@ def command_line(stored: dict[str, Any]) -> str:
         parts.append(f"--payload {stored['payload']:g}")
     if stored["duration"] is not None:
         parts.append(f"--duration {stored['duration']:g}")
+    if stored.get("max_saturation") is not None:
+        parts.append(f"--max-saturation {stored['max_saturation']:g}")
     for name, v in stored["fixed"].items():
         text = ",".join(f"{x:g}" for x in v) if isinstance(v, list) else f"{v:g}"
         parts.append(f"--fix {name}={text}")
