@@ -87,7 +87,7 @@ class McuChannel:
         self._mcu_bad_last: int | None = None
         self.watchdog_trips = 0
         #: SEQ of the last TORQUE sent, and the MCU time at which an OK reply said it applied it
-        self.torque_seq: int | None = None
+        self.torque_seqs: collections.deque[int] = collections.deque(maxlen=64)
         self.torque_applied_us: int | None = None
         #: called with every valid MCU frame (the on-board run collects its REPORTs here)
         self.on_message: Callable[[Message], None] | None = None
@@ -163,7 +163,7 @@ class McuChannel:
             self.mcu_bad_total += (msg.rx_bad_frames - self._mcu_bad_last) & 0xFFFF
         self._mcu_bad_last = msg.rx_bad_frames
         self.mcu_rx_bad_frames = msg.rx_bad_frames
-        if msg.echo_seq == self.torque_seq and msg.reply == Reply.OK:
+        if msg.reply == Reply.OK and msg.echo_seq in self.torque_seqs:
             self.torque_applied_us = msg.mcu_time_us  # also when the reply came late
         if msg.reply == Reply.EVENT:
             self.events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))

@@ -423,7 +423,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         ch = self._ch
         t_send = self.clock.wait()
         seq = ch.send(MsgType.TORQUE, tau=safe.tolist())
-        ch.torque_seq = seq
+        ch.torque_seqs.append(seq)
         reply = ch.await_frame(
             lambda m: m.type == MsgType.STATE and m.echo_seq == seq,
             t_send + self.reply_timeout,

@@ -252,6 +252,12 @@ class OnboardSteps:
         """One period of an on-board run: the state of the next tick, whatever the host did."""
         run = self._onboard
         assert run is not None
+        now = time.perf_counter()
+        last = getattr(self, "_last_onboard_step", None)
+        self._last_onboard_step = now
+        ch = self._ch
+        period = None if last is None or self._run_k == 0 else now - last
+        self.monitor.record(period, ch.mcu_bad_total, ch.parser.stats.bad_frames, 0)
         try:
             rep = run.step(self._run_k, residual)
         except BackendError:
