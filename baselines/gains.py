@@ -1,7 +1,8 @@
 """Controller gains: frozen dataclasses, loaded from Table 1 (``baselines/data/table1.toml``).
 
 Units reading of Table 1 (the paper states none): errors in degrees, u in volts of the
-drives' analog torque input (+-8 V = +- peak torque). PID/SPID: Kp in V/deg, KI in V/(deg*s),
+drives' analog torque command (+-8 V = +- the description's ``command_full_scale_torque``).
+PID/SPID: Kp in V/deg, KI in V/(deg*s),
 KD in V/(deg/s). SMC/SSMC with derivatives per sample (dt = 1 ms): lambda and k per sample,
 eta in volts. beta (SPID, SSMC) per second: it multiplies the time integral of eq 10.
 
