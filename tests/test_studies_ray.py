@@ -49,7 +49,7 @@ def test_robustness_json_has_the_issue_schema_and_the_csv_every_episode(tmp_path
     assert "trials done" in captured.err  # the progress line
     assert set(doc) >= ISSUE_KEYS
     assert doc["samples"] == 6 and doc["backend"] == "analytic" and doc["trajectory"] == "circle"
-    assert doc["trials_run"] == doc["trials_total"] == 4  # 3 chunks + 1 PyBullet re-check
+    assert doc["trials_run"] == doc["trials_total"] == 5  # 3 chunks + 2 PyBullet re-checks
     assert set(doc["controllers"]) == {"pid", "spid", "smc", "ssmc"}
     for c in doc["controllers"].values():
         assert set(c) >= {"tracking_rmse_deg", "sync_rmse_deg", "saturated_fraction", "failed"}
@@ -61,6 +61,7 @@ def test_robustness_json_has_the_issue_schema_and_the_csv_every_episode(tmp_path
     assert set(doc["paired"]) == {"SSMC_vs_SMC", "SPID_vs_PID"}
     for p in doc["paired"].values():
         assert set(p) >= PAIRED_KEYS and 0 <= p["sync_win_rate"] <= 1
+        assert p["both_completed"] + p["only_first_completed"] <= 6 and "completed" in p
     assert doc["recheck"]["backend"] == "pybullet" and doc["recheck"]["scenarios"] == 2
     lines = (out / "robustness.csv").read_text().splitlines()
     assert len(lines) == 1 + 6 * 4 + 2 * 4
