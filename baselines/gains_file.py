@@ -34,9 +34,11 @@ def load_gains(path: str | Path) -> tuple[str, _Gains]:
     """(controller name, gains object) from a gains file; GainsError naming file and field."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise GainsError(f"cannot read gains file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise GainsError(f"gains file {path} is not UTF-8 text") from None
     return parse_gains(text, str(path))
 
 

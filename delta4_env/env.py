@@ -19,10 +19,8 @@ that depends only on the episode is prepared at reset.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
-import pickle
 from typing import Any
 
 import gymnasium as gym
@@ -45,6 +43,7 @@ from delta4_env.actuators import DriveChain
 from delta4_env.actuators import warm_up as warm_up_drive
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
 from delta4_env.description import RobotDescription
+from delta4_env.env_copy import CopyByReplay
 from delta4_env.errors import BackendError, PhysicsError
 from delta4_env.safety import SafetyLimits
 from delta4_env.tasks import DEFAULT_TASK, Task, make_task
@@ -54,7 +53,7 @@ from delta4_env.trajectories import JointReference, Trajectory
 RENDER_FPS = 30.0  # frames per second of delta4's own video recorder (delta4_env.video)
 
 
-class Delta4Env(gym.Env):
+class Delta4Env(CopyByReplay, gym.Env):
     """A delta4 task on a backend; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1000}
@@ -381,61 +380,6 @@ class Delta4Env(gym.Env):
         except RuntimeError:  # before the first reset
             return None
 
-    # ---- copies: deepcopy and pickle rebuild the env and replay its episode -------------------
-    def _copy_refused(self, what: str) -> str | None:
-        if self._closed:
-            return f"a closed delta4 environment cannot be {what}"
-        if not self.backend.simulated:
-            return (
-                f"a delta4 environment on the real robot (backend {self.backend_name!r}) cannot "
-                f"be {what}: there is one robot; create another environment for a simulation"
-            )
-        return None
-
-    def _episode_state(self) -> dict[str, Any] | None:
-        if self._episode is None:
-            return None
-        return {
-            **self._episode,
-            "actions": np.array(self._actions).reshape(-1, 4),
-            "rng_now": self.np_random.bit_generator.state,
-        }
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> Delta4Env:
-        """An independent environment (its own engine) in the same state: rebuilt from the
-        constructor's arguments, reset as this episode was, and the episode's actions replayed
-        (a simulated backend is bit-for-bit repeatable from a reset). A real robot, or a closed
-        env, is a TypeError."""
-        refused = self._copy_refused("deep-copied")
-        if refused:
-            raise TypeError(refused)
-        memo[id(self.description)] = self.description  # immutable, shared
-        spec = copy.deepcopy(self._spec, memo)
-        new = _rebuild(type(self), spec, self._episode_state())
-        for key, value in self.__dict__.items():  # attributes set from outside (gym's spec)
-            if key not in new.__dict__:
-                new.__dict__[key] = copy.deepcopy(value, memo)
-        _check_same_state(self, new)
-        return new
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        """Pickled as its constructor arguments and its episode (reset + actions), rebuilt and
-        replayed on loading; arguments that cannot be pickled (a local function as the
-        trajectory, say) are a TypeError naming them."""
-        refused = self._copy_refused("pickled")
-        if refused:
-            raise TypeError(refused)
-        for key, value in self._spec.items():
-            try:
-                pickle.dumps(value)
-            except Exception as exc:
-                raise TypeError(
-                    f"this delta4 environment cannot be pickled: its {key} argument {value!r} "
-                    f"cannot ({exc}); pass a name or 'module:attr' instead"
-                ) from None
-        extras = {"spec": self.__dict__["spec"]} if "spec" in self.__dict__ else {}  # gym.make's
-        return (_rebuild, (type(self), self._spec, self._episode_state(), extras))
-
     def close(self) -> None:
         """Release the backend. Calling it twice is a no-op."""
         if not self._closed:
@@ -465,45 +409,6 @@ class Delta4TrackEnv(Delta4Env):
             duration=duration,
             reward_weights=reward_weights,
             **options,
-        )
-
-
-def _rebuild(
-    cls: type[Delta4Env],
-    spec: dict[str, Any],
-    episode: dict[str, Any] | None,
-    extras: dict[str, Any] | None = None,
-) -> Delta4Env:
-    """A new env from constructor arguments, put into ``episode``'s state (see __deepcopy__);
-    ``extras``: attributes set from outside (gym.make's ``spec``)."""
-    env = cls.__new__(cls)
-    Delta4Env.__init__(env, **spec)
-    env.__dict__.update(extras or {})
-    if episode is None:
-        return env
-    rng = np.random.Generator(getattr(np.random, episode["rng"]["bit_generator"])())
-    rng.bit_generator.state = episode["rng"]
-    env._np_random, env._np_random_seed = rng, episode["np_random_seed"]
-    env._episode = {k: episode[k] for k in ("seed", "options", "rng", "np_random_seed")}
-    env._actions = []
-    env._start(episode["seed"])
-    for action in episode["actions"]:
-        env.step(action)
-    env.np_random.bit_generator.state = episode["rng_now"]
-    return env
-
-
-def _check_same_state(a: Delta4Env, b: Delta4Env) -> None:
-    """The copy must be where the original is, bit for bit, or it is no copy."""
-    if a._episode is None:
-        return
-    qa, dqa = a.backend.joint_state()
-    qb, dqb = b.backend.joint_state()
-    if a._k != b._k or not (np.array_equal(qa, qb) and np.array_equal(dqa, dqb)):
-        b.close()
-        raise TypeError(
-            f"backend {a.backend_name!r} did not repeat the episode from its reset: this "
-            "environment cannot be copied"
         )
 
 

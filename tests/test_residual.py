@@ -204,8 +204,8 @@ def test_smoke_training_writes_everything(smoke_run):
     ):
         assert (out / name).is_file(), name
     assert any((out / "tb").rglob("events.out.tfevents*"))
-    assert (out / "checkpoints" / "model_2000_steps.zip").is_file()
-    assert (out / "checkpoints" / "model_replay_buffer_2000_steps.pkl").is_file()
+    ck = out / "checkpoints" / "step_000000002000"
+    assert (ck / "model.zip").is_file() and (ck / "replay_buffer.pkl").is_file()
     rows = result.evaluations
     assert [int(r["timesteps"]) for r in rows] == [0, 2000]
     meta = json.loads((out / "final_model.json").read_text())
