@@ -180,3 +180,17 @@ def test_every_controller_in_a_figure_has_its_own_colour_and_line_style():
     keys = {(str(s["color"]), str(s["linestyle"]), s.get("linewidth")) for s in got.values()}
     assert len(keys) == len(labels)
     assert got["SSMC"]["color"] == "r" and got["PID"]["linestyle"] == ":"  # the paper's
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--seeds", "x"), "--seeds 'x': expected integers"),
+        (("--seeds", "0,0"), "a seed is listed twice"),
+        (("--address", "127.0.0.1:1"), "--address and --workers go with --seeds"),
+    ],
+)
+def test_train_seeds_options_are_checked_before_anything_runs(tmp_path, args, needle):
+    out = delta4("train", "--out", str(tmp_path / "run"), "--steps", "100", *args)
+    assert out.returncode == 2 and needle in out.stderr and len(out.stderr.splitlines()) == 1
+    assert not (tmp_path / "run").exists()

@@ -17,6 +17,7 @@ run bit for bit. SIGINT/SIGTERM stop at the next step with a checkpoint (exit 13
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 
@@ -123,6 +124,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="stop after this much wall time and save the model (shared machines)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="S1,S2,...",
+        help="train once per seed (e.g. 0,1,2,3,4 or 0-4) as Ray Tune trials, each in "
+        "OUT/seed_<S>; learning curves as mean +- std, a table of the final figures",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --seeds: an existing Ray cluster (default: an embedded local Ray)",
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="with --seeds: concurrent trials at most"
+    )
     p.set_defaults(run=run)
 
 
@@ -168,6 +185,25 @@ def run(args: argparse.Namespace) -> int:
     baselines.make(args.base, description=desc)  # an unknown base fails here, with the names
     dist_mod.preset(args.disturbance)
     resolve(args.trajectory)  # an unknown trajectory fails before any process starts
+    if args.seeds is not None:
+        from delta4_env.studies.multiseed import parse_seeds, run_seeds, summary_text
+
+        seeds = parse_seeds(args.seeds)
+        if args.workers is not None:
+            common.check_int(args.workers, "--workers", 1, 4 * (os.cpu_count() or 1))
+        summary = run_seeds(
+            config,
+            seeds,
+            args.out,
+            address=args.address,
+            workers=args.workers,
+            resume=args.resume,
+            hyperparameter_file=args.hyperparameters,
+        )
+        sys.stdout.write(summary_text(summary))
+        return 0
+    if args.address is not None or args.workers is not None:
+        raise ValueError("--address and --workers go with --seeds (a study of several seeds)")
     result = train(config, resume=args.resume, hyperparameter_file=args.hyperparameters)
     if args.resume:
         where = result.resumed_from.name if result.resumed_from else "no checkpoint (afresh)"
