@@ -497,18 +497,8 @@ CASES = _cases()
 
 #: Cases of commands this sweep's author does not own that still fail (measured; their owners
 #: fix them and remove the entry). Not run: each starts a Ray cluster and waits out the bound.
-KNOWN_FAILING = {
-    ("robustness", "--samples", "1000000000"): "hang: starts Ray, no bound on --samples",
-    ("robustness", "--seed", "-1"): "hang: a negative seed is not refused before Ray starts",
-    ("robustness", "--duration", "1e9"): "hang: no bound on --duration before Ray starts",
-    ("robustness", "--trajectory", "usertraj:raises"): "hang: the callable fails inside Ray",
-    ("robustness", "--description", "desc_garbage.toml"): "hang: the file fails inside Ray",
-    ("robustness", "--out", "taken"): "Ray's warning line before the error (2 lines)",
-    ("robustness", "--out", READ_ONLY): "--out checked after Ray starts (its warning line first)",
-    ("tune", "--trials", "1000000000"): "hang: no bound on --trials",
-    ("tune", "--out", "taken"): "--out checked after Ray starts (its warning line first)",
-    ("tune", "--out", READ_ONLY): "--out checked after Ray starts (its warning line first)",
-}
+#: Cases a command's owner still has to fix: (command, last two argv) -> why (xfail, not run).
+KNOWN_FAILING: dict[tuple[str, ...], str] = {}
 
 
 def _known(case: Case) -> str | None:

@@ -51,6 +51,31 @@ def add_study_arguments(p: argparse.ArgumentParser, default_backend: str) -> Non
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
+#: Largest studies a command accepts (a machine-sized bound, not a statistical one).
+MAX_SAMPLES = 1_000_000
+MAX_TRIALS = 100_000
+
+
+def check_study_arguments(args: argparse.Namespace) -> None:
+    """Everything a study's workers would fail on, checked here before Ray starts: sizes,
+    the seed, the duration, the backend, the description file, the trajectory (its reference
+    is built once: a user callable that raises is named here), the --out directory."""
+    from delta4_env.cli import common
+    from delta4_env.description import load
+    from delta4_env.trajectories import joint_reference, resolve
+
+    common.check_seed(args.seed)
+    duration = common.check_duration(args.duration)
+    common.check_workers(args.workers)
+    common.check_backend(args.backend)
+    if args.description is not None:
+        common.check_text_file(args.description, "--description", "robot description")
+    desc = load(args.description)
+    trajectory = resolve(args.trajectory)
+    joint_reference(desc, trajectory, duration or trajectory.period, 1e-3)
+    common.check_out_dir(args.out)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "robustness",
@@ -82,6 +107,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from delta4_env.cli import common
+
+    common.check_int(args.samples, "--samples", 1, MAX_SAMPLES)
+    check_study_arguments(args)
     from delta4_env.studies import robustness
 
     config = robustness.RobustnessConfig(

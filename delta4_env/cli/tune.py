@@ -47,6 +47,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from delta4_env.cli import common
+    from delta4_env.cli.robustness import MAX_TRIALS, check_study_arguments
+
+    common.check_int(args.trials, "--trials", 1, MAX_TRIALS)
+    check_study_arguments(args)
     from delta4_env.studies import tune
 
     config = tune.TuneConfig(
