@@ -25,10 +25,10 @@ def controller_names() -> tuple[str, ...]:
     return baselines.names()
 
 
-def backend_help() -> str:
+def backend_help(default: str = DEFAULT_BACKEND) -> str:
     from delta4_env.backends import usage
 
-    return f"robot: {usage()} (default {DEFAULT_BACKEND})"
+    return f"robot: {usage()} (default {default})"
 
 
 def controller_help(default: str | None = None) -> str:
@@ -47,7 +47,7 @@ def add_description_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_backend_argument(parser: argparse.ArgumentParser, default: str = DEFAULT_BACKEND) -> None:
-    parser.add_argument("--backend", default=default, help=backend_help())
+    parser.add_argument("--backend", default=default, help=backend_help(default))
 
 
 def add_env_arguments(

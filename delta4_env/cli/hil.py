@@ -22,7 +22,24 @@ from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.description import RobotDescription
 from delta4_env.hardware.mcu_select import MCU_KINDS
 
-PLANTS = ("pybullet", "analytic", "integrator")
+TOY_PLANT = "integrator"  # a four-joint double integrator (delta4_env.hardware.toy_plant)
+
+
+def plants() -> tuple[str, ...]:
+    """What the emulator can simulate: every registered simulated backend, and the toy plant."""
+    from delta4_env.backends import BACKENDS
+    from delta4_env.backends.registry import backend_class
+
+    names = []
+    for name in BACKENDS.names():
+        try:
+            if backend_class(name).simulated:
+                names.append(name)
+        except ValueError:  # a plugin that does not import
+            continue
+    return (*names, TOY_PLANT)
+
+
 CONTROL_DT_RANGE = (1e-4, 0.1)  # s: what an MCU tick can be
 
 
@@ -56,12 +73,13 @@ def encoder_counts_per_rev(disturbance: str | None) -> int | None:
 
 def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> Backend:
     """The simulated robot: ``integrator`` (a toy double integrator) or a delta4 backend."""
-    if name == "integrator":
+    if name == TOY_PLANT:
         from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
 
         return DoubleIntegratorBackend(control_dt)
-    if name not in PLANTS:
-        raise ValueError(f"unknown emulator backend {name!r}: choose one of {', '.join(PLANTS)}")
+    valid = plants()
+    if name not in valid:
+        raise ValueError(f"unknown emulator backend {name!r}: choose one of {', '.join(valid)}")
     try:
         from delta4_env.backends import make_backend
 
@@ -131,7 +149,7 @@ def add_parser(subparsers: Any) -> None:
 
     p.error = one_line_error  # type: ignore[method-assign]
     p.add_argument("--mcu", default="python", choices=MCU_KINDS, help="the MCU (default python)")
-    p.add_argument("--backend", default="pybullet", choices=PLANTS, help="simulated robot")
+    p.add_argument("--backend", default="pybullet", help=f"simulated robot: {', '.join(plants())}")
     p.add_argument(
         "--disturbance",
         default=None,

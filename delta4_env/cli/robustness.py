@@ -19,11 +19,9 @@ import sys
 
 def add_study_arguments(p: argparse.ArgumentParser, default_backend: str) -> None:
     """--backend --trajectory --duration --address --workers --resume --description."""
-    p.add_argument(
-        "--backend",
-        default=default_backend,
-        help="simulated backend (pybullet, analytic, ...; default %(default)s)",
-    )
+    from delta4_env.cli.common import add_backend_argument
+
+    add_backend_argument(p, default_backend)
     p.add_argument(
         "--trajectory",
         default="circle",
