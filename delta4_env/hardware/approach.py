@@ -6,6 +6,8 @@ from typing import Protocol
 
 import numpy as np
 
+from baselines.joint_pd import JointPD
+
 
 class _Steppable(Protocol):
     control_dt: float
@@ -29,15 +31,14 @@ def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: floa
     q0, _ = robot.joint_state()
     duration = max(0.2, float(np.max(np.abs(q_target - q0))) / speed)
     dt = robot.control_dt
-    kp, kd, ki = 60.0, 1.5, 300.0  # N*m/rad, N*m*s/rad, N*m/(rad*s): gentle, gravity via I
-    integral = np.zeros(4)
+    # gentle gains (N*m/rad, N*m*s/rad, N*m/(rad*s)); gravity is taken up by the integral
+    law = JointPD(dt=dt, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01)
+    still = np.zeros(4)
     for k in range(round((duration + settle) / dt)):
         s = min(1.0, k * dt / duration)
         blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
         q, dq = robot.joint_state()
-        error = q0 + blend * (q_target - q0) - q
-        integral = np.clip(integral + error * dt, -0.01, 0.01)
-        robot.step(kp * error - kd * dq + ki * integral)
+        robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still))
 
 
 def approach_reference(
