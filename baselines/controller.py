@@ -30,11 +30,14 @@ from typing import Any, ClassVar, Literal, NamedTuple, Protocol, runtime_checkab
 
 import numpy as np
 
+from baselines.kernels import predict_one
 from delta4_env import observation as obs_layout
 from delta4_env.description import RobotDescription, load
 from delta4_env.evaluation import Predictor
 
 TimeUnit = Literal["sample", "second"]
+_SCRATCH = np.zeros((1, 4))  # the state a law without one writes into (never read)
+_NO_BETA = np.zeros(4)
 TIME_UNITS: tuple[str, ...] = ("sample", "second")
 N_JOINTS = 4
 
@@ -259,6 +262,14 @@ class Controller(ABC):
         (4,) or (n, 4) and ``state`` unchanged (these laws keep their state internally;
         ``deterministic`` is irrelevant, they are deterministic).
         """
+        fast = self._fast
+        if (
+            fast is not None
+            and type(observation) is np.ndarray
+            and observation.shape == (obs_layout.SIZE,)
+            and observation.dtype.kind == "f"
+        ):
+            return self._predict_one(observation, episode_start), state
         try:
             obs = np.asarray(observation, dtype=np.float64)
         except (TypeError, ValueError):
@@ -291,6 +302,60 @@ class Controller(ABC):
         self._state = new_state
         action = self.to_action(u)
         return (action[0] if single else action), state
+
+    # ---- the 1 kHz loop's single observation: one compiled call -----------------------------
+    def _kernel_spec(self) -> tuple | None:
+        """(law id, gain 1, gain 2, gain 3, boundary layer) of :func:`baselines.kernels.
+        predict_one`, or None for a law without a kernel (it takes the general path)."""
+        return None
+
+    @property
+    def _fast(self) -> tuple | None:
+        spec = self.__dict__.get("_fast_spec", False)
+        if spec is False:
+            law = self._kernel_spec()
+            beta = getattr(self.source, "beta", None)
+            spec = None if law is None else (beta is not None, beta, *law)
+            self.__dict__["_fast_spec"] = spec
+        return spec
+
+    def _predict_one(self, observation: np.ndarray, episode_start: Any) -> np.ndarray:
+        """:meth:`predict` of one observation (SIZE,) by :func:`baselines.kernels.predict_one`:
+        the same arithmetic as the general path, with the state updated in place."""
+        if episode_start is not None:
+            if not (
+                type(episode_start) is np.ndarray
+                and episode_start.dtype == bool
+                and episode_start.shape == (1,)
+            ):
+                episode_start = _episode_starts(episode_start, 1, True)
+            if episode_start[0]:
+                self._state = self._zero_state(1)
+        state = self._state_for(1)
+        if state is not self._state:
+            self._state = state
+        law_state = state.get("integral", _SCRATCH)
+        source_state = state.get("sync_integral", _SCRATCH)
+        coupled, beta, law, g1, g2, g3, phi = self._fast
+        action, finite = predict_one(
+            observation.astype(np.float64, copy=False),
+            law_state,
+            source_state,
+            coupled,
+            _NO_BETA if beta is None else beta,
+            law,
+            g1,
+            g2,
+            g3,
+            self.dt,
+            self.time_unit,
+            phi,
+            self.full_scale_volts,
+            self.full_scale_fraction,
+        )
+        if not finite:
+            raise ValueError("observation must be finite")
+        return action
 
     def __repr__(self) -> str:
         gains = getattr(self, "gains", None)

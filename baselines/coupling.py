@@ -30,6 +30,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from baselines.controller import ErrorSignals, ErrorSource
+from baselines.kernels import cross_coupled, laplacian_rows
 
 N_JOINTS = 4
 
@@ -50,7 +51,6 @@ DELTA: np.ndarray = _readonly(RHO @ H)
 
 
 _NEXT = np.array([1, 2, 3, 0])  # index of joint i+1 (np.roll costs ~20 us a call: per step)
-_PREV = np.array([3, 0, 1, 2])  # index of joint i-1
 
 
 def sync_error(e: np.ndarray) -> np.ndarray:
@@ -66,10 +66,11 @@ def sync_error(e: np.ndarray) -> np.ndarray:
 def laplacian(e: np.ndarray) -> np.ndarray:
     """delta e = rho H e (eq 10), (delta e)_i = 2 e_i - e_{i-1} - e_{i+1}; (4,) or (n, 4).
 
-    Element-wise like :func:`sync_error`.
+    Row by row (:func:`baselines.kernels.laplacian_rows`), so that a row of a batch gives bit
+    for bit the result of the same row alone.
     """
     e = np.asarray(e, dtype=np.float64)
-    return 2.0 * e - e[..., _PREV] - e[..., _NEXT]
+    return laplacian_rows(np.ascontiguousarray(e.reshape(-1, N_JOINTS))).reshape(e.shape)
 
 
 class CrossCoupledErrors(ErrorSource):
@@ -90,10 +91,7 @@ class CrossCoupledErrors(ErrorSource):
     def signals(
         self, state: Mapping[str, np.ndarray], e: np.ndarray, de: np.ndarray, dt: float
     ) -> tuple[ErrorSignals, dict[str, np.ndarray]]:
-        """(e*, e*_dot, beta delta e_dot) and the advanced integral; ``state`` is not modified."""
-        d_e = laplacian(e)
-        integral = state["sync_integral"] + d_e * dt  # rectangle rule, updated before use
-        e_star = e + self.beta * integral  # eq 10
-        de_star = de + self.beta * d_e  # eq 11
-        ff = self.beta * laplacian(de)  # known part of e*_ddot (eqs 27, 29, 31)
+        """(e*, e*_dot, beta delta e_dot) and the advanced integral; ``state`` is not modified.
+        ``e``, ``de`` (n, 4); the arithmetic is :func:`baselines.kernels.cross_coupled`."""
+        e_star, de_star, ff, integral = cross_coupled(e, de, state["sync_integral"], self.beta, dt)
         return ErrorSignals(e_star, de_star, ff), {"sync_integral": integral}

@@ -21,6 +21,7 @@ import numpy as np
 from baselines.controller import Controller, ErrorSignals, ErrorSource, PlainErrors, TimeUnit
 from baselines.coupling import CrossCoupledErrors
 from baselines.gains import PIDGains, SPIDGains, resolve
+from baselines.kernels import PID_LAW, pid_law
 from delta4_env.description import RobotDescription
 
 
@@ -62,9 +63,13 @@ class PID(Controller):
     def _law(
         self, sig: ErrorSignals, ddq_d: np.ndarray, dt: float, state: Mapping[str, np.ndarray]
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        integral = state["integral"] + sig.e * dt  # int_0^t x dt, rectangle rule (eqs 12, 13)
-        u = self._kp * sig.e + self._ki * integral + self._kd * (sig.de * self.time_unit)
+        u, integral = pid_law(  # eqs 12, 13; int_0^t x dt by the rectangle rule
+            sig.e, sig.de, state["integral"], dt, self._kp, self._ki, self._kd, self.time_unit
+        )
         return u, {"integral": integral}
+
+    def _kernel_spec(self) -> tuple:
+        return (PID_LAW, self._kp, self._ki, self._kd, 0.0)
 
 
 class SPID(PID):

@@ -31,6 +31,7 @@ import numpy as np
 from baselines.controller import Controller, ErrorSignals, ErrorSource, PlainErrors, TimeUnit
 from baselines.coupling import CrossCoupledErrors
 from baselines.gains import SMCGains, SSMCGains, resolve
+from baselines.kernels import SMC_LAW, sliding_surface, smc_law
 from delta4_env.description import RobotDescription
 
 
@@ -75,27 +76,29 @@ class SMC(Controller):
     def _error_source(self) -> ErrorSource:
         return PlainErrors()
 
-    def switch(self, s: np.ndarray) -> np.ndarray:
-        """sign(s) (eqs 19, 30), or sat(s / phi) inside a boundary layer phi."""
-        if self.boundary_layer is None:
-            return np.sign(s)
-        return np.clip(s / self.boundary_layer, -1.0, 1.0)
-
     def sliding_variable(self, sig: ErrorSignals) -> np.ndarray:
         """s = lambda x + x_dot T (eq 14 / eq 25, sign flipped: s = -s_p), deg per time unit."""
-        return self._lam * sig.e + sig.de * self.time_unit
+        return sliding_surface(sig.e, sig.de, self._lam, self.time_unit)
 
     def _law(
         self, sig: ErrorSignals, ddq_d: np.ndarray, dt: float, state: Mapping[str, np.ndarray]
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        T = self.time_unit
-        # eq 14 / 25: s = lambda x + x_dot (paper: s_p = lambda e_p + e_p_dot = -s)
-        s = self.sliding_variable(sig)
-        # eq 18 / 29, sign flipped (paper: -lam e_p_dot [-beta delta e_p_dot] + q_ddot_d - k s_p)
-        u_eq = self._lam * (sig.de * T) + (ddq_d + sig.dde_ff) * T**2 + self._k * s
-        # eq 19 / 30, sign flipped (paper: -eta sign(s_p))
-        u_r = self._eta * self.switch(s)
-        return u_eq + u_r, {}  # eq 17 / 28 -> eq 20 / 31
+        # eqs 17-20 / 28-31, signs flipped for e = q_d - q: baselines.kernels.smc_law
+        u = smc_law(
+            sig.e,
+            sig.de,
+            sig.dde_ff,
+            ddq_d,
+            self._lam,
+            self._k,
+            self._eta,
+            self.time_unit,
+            self.boundary_layer or 0.0,
+        )
+        return u, {}
+
+    def _kernel_spec(self) -> tuple:
+        return (SMC_LAW, self._lam, self._k, self._eta, self.boundary_layer or 0.0)
 
 
 class SSMC(SMC):
