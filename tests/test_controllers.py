@@ -590,3 +590,23 @@ def test_register_adds_a_controller(monkeypatch):
     assert isinstance(baselines.make("mypid"), baselines.SMC)
     assert baselines.display_name("mypid") == "SMC"  # taken from the factory
     assert baselines.CONTROLLERS == ("pid", "spid", "smc", "ssmc")
+
+
+@pytest.mark.parametrize("name", ["pid", "spid", "smc", "ssmc"])
+def test_the_single_observation_kernel_equals_the_general_path_bit_for_bit(name):
+    """predict of one observation runs baselines.kernels.predict_one; a batch of one runs the
+    general path (the same kernels through the classes): actions and states must be equal."""
+    rng = np.random.default_rng(7)
+    fast, general = baselines.make(name), baselines.make(name)
+    base = np.zeros(obs_layout.SIZE)
+    base[obs_layout.Q] = base[obs_layout.Q_REF] = 0.4
+    for k in range(500):
+        obs = (base + rng.normal(0.0, 0.01, obs_layout.SIZE)).astype(np.float32)
+        start = np.array([k == 250])  # an episode restart halfway
+        a, _ = fast.predict(obs, episode_start=start)
+        b, _ = general.predict(obs[None], episode_start=start)
+        np.testing.assert_array_equal(a, b[0])
+    sa, sb = fast.get_state(), general.get_state()
+    assert set(sa) == set(sb) and all(np.array_equal(sa[k], sb[k]) for k in sa)
+    with pytest.raises(ValueError, match="finite"):
+        fast.predict(np.full(obs_layout.SIZE, np.nan, dtype=np.float32))
