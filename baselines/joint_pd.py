@@ -18,7 +18,12 @@ import numpy as np
 from numba import njit
 
 from delta4_env import observation
+from delta4_env._numba_cache import guard
 from delta4_env.description import RobotDescription, load
+
+guard(__file__, observation.__file__)  # pd_action compiles the observation layout in
+_SIZE, _Q, _DQ = observation.SIZE, observation.Q0, observation.DQ0
+_QR, _DQR = observation.Q_REF0, observation.DQ_REF0
 
 
 @njit(cache=True)
@@ -27,6 +32,19 @@ def pd_torque(
 ) -> np.ndarray:
     """kp (q_ref - q) + kd (dq_ref - dq), N*m, for arrays of any matching shape."""
     return kp * (q_ref - q) + kd * (dq_ref - dq)
+
+
+@njit(cache=True)
+def pd_action(obs: np.ndarray, kp: float, kd: float, peak: float) -> np.ndarray:
+    """clip((kp e + kd e_dot) / peak, -1, 1) of observations (SIZE,) or (n, SIZE): one call."""
+    flat = obs.reshape(-1, _SIZE)
+    out = np.empty((flat.shape[0], 4), dtype=np.float32)
+    for r in range(flat.shape[0]):
+        for j in range(4):
+            e = flat[r, _QR + j] - flat[r, _Q + j]
+            de = flat[r, _DQR + j] - flat[r, _DQ + j]
+            out[r, j] = min(1.0, max(-1.0, (kp * e + kd * de) / peak))
+    return out
 
 
 def _gain(name: str, value: Any) -> float:
@@ -94,10 +112,10 @@ class JointPD:
         obs = np.asarray(observation_, dtype=np.float64)
         if episode_start is not None and np.any(episode_start):
             self.reset()
+        if not self.ki:  # a plain PD: one compiled call, a single observation or a batch
+            out = pd_action(np.ascontiguousarray(obs), self.kp, self.kd, self._peak)
+            return (out[0] if obs.ndim == 1 else out), state
         q, dq = obs[..., observation.Q], obs[..., observation.DQ]
         q_ref, dq_ref = obs[..., observation.Q_REF], obs[..., observation.DQ_REF]
-        if obs.ndim == 1:
-            tau = self.torque(q, dq, q_ref, dq_ref)
-        else:
-            tau = pd_torque(q, dq, q_ref, dq_ref, self.kp, self.kd)
+        tau = self.torque(q, dq, q_ref, dq_ref)
         return np.clip(tau / self._peak, -1.0, 1.0).astype(np.float32), state

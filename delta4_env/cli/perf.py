@@ -34,46 +34,30 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from delta4_env import description as description_mod
 from delta4_env.backends import DEFAULT_BACKEND
 from delta4_env.description import RobotDescription
 
 
-@njit(cache=True)
-def _pd(obs: np.ndarray, kp: float, kd: float) -> np.ndarray:
-    flat = obs.reshape(-1, 28)
-    out = np.empty((flat.shape[0], 4))
-    for r in range(flat.shape[0]):
-        for j in range(4):
-            a = kp * flat[r, 20 + j] + kd * (flat[r, 12 + j] - flat[r, 4 + j])
-            out[r, j] = min(1.0, max(-1.0, a))
-    return out
-
-
 class JointPD:
-    """A lean joint PD on the observation: the paper's PID gains without the integral, in the
-    same units reading (volts per degree, +-8 V = the rated torque). Compiled, so that
+    """The one joint PD law (:class:`baselines.joint_pd.JointPD`: the paper's PID gains without
+    the integral, through the units reading) as ``obs -> action``: compiled, so that
     ``delta4 perf`` measures the environment, not the controller's numpy overhead."""
 
-    def __init__(self, description: RobotDescription, kp_deg: float = 40.0, kd_deg: float = 0.2):
-        d = description
-        # volts per degree -> normalized action: +-full-scale volts = +-full-scale torque
-        fraction = d.command_full_scale_torque / d.peak_torque
-        scale = math.degrees(1.0) / d.command_full_scale_volts * fraction
-        self.kp, self.kd = kp_deg * scale, kd_deg * scale
+    def __init__(self, description: RobotDescription) -> None:
+        from baselines.joint_pd import JointPD as Law
+
+        self.law = Law(description=description)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        out = _pd(np.ascontiguousarray(obs), self.kp, self.kd)
-        return out[0] if obs.ndim == 1 else out
+        return self.law.predict(obs)[0]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
