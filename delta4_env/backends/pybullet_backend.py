@@ -35,8 +35,8 @@ with quiet_stdout():  # PyBullet prints its build banner on stdout at import
     import pybullet
     from pybullet_utils.bullet_client import BulletClient
 
-import itertools
 
+from delta4_env.backends import pybullet_render
 from delta4_env.backends._closure import closure_gap
 from delta4_env.backends.base import Backend, Episode, PlantConfig, display_available
 from delta4_env.backends.urdf import ROD_SIDES, platform_urdf, robot_urdf, rod_link_name
@@ -485,44 +485,14 @@ class PyBulletBackend(Backend):
         return len(self._require().getContactPoints())
 
     def render(self, width: int, height: int, path_points: np.ndarray | None) -> np.ndarray:
-        """Headless RGB image (TinyRenderer) with the reference path painted over it."""
-        bc = self._require()
-        target = np.asarray(self.description.home_pose[:3]) * np.array([1.0, 1.0, 0.6])
-        view = bc.computeViewMatrixFromYawPitchRoll(target.tolist(), 1.4, 35.0, -25.0, 0.0, 2)
-        proj = bc.computeProjectionMatrixFOV(45.0, width / height, 0.05, 10.0)
-        img = bc.getCameraImage(
-            width, height, view, proj, renderer=pybullet.ER_TINY_RENDERER, shadow=0
-        )
-        rgb = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))[:, :, :3].copy()
-        if path_points is not None and len(path_points):
-            v = np.asarray(view).reshape(4, 4).T
-            pm = np.asarray(proj).reshape(4, 4).T
-            pts = np.asarray(path_points, dtype=float)[:, :3]
-            if len(pts) > 1:  # a polyline: sample each segment at ~1 px
-                seg = np.linspace(0.0, 1.0, 8, endpoint=False)
-                pts = np.concatenate(
-                    [(a + seg[:, None] * (b - a)) for a, b in itertools.pairwise(pts)] + [pts[-1:]]
-                )
-            clip = np.c_[pts, np.ones(len(pts))] @ (pm @ v).T
-            ndc = clip[:, :2] / clip[:, 3:4]
-            cols = ((ndc[:, 0] + 1) / 2 * (width - 1)).round().astype(int)
-            rows = ((1 - ndc[:, 1]) / 2 * (height - 1)).round().astype(int)
-            for dr in (-1, 0, 1):
-                for dc in (-1, 0, 1):
-                    r, c = rows + dr, cols + dc
-                    ok = (r >= 0) & (r < height) & (c >= 0) & (c < width) & (clip[:, 3] > 0)
-                    rgb[r[ok], c[ok]] = (220, 30, 30)
-        return rgb
+        """Headless RGB image (TinyRenderer) of the robot and its base, the path painted over."""
+        return pybullet_render.render(self._require(), self.description, width, height, path_points)
 
     def open_viewer(self, path_points: np.ndarray | None) -> None:
-        """Draw the reference path in the GUI (requires ``gui=True`` at construction)."""
-        bc = self._require()
+        """Draw the reference path in the GUI (a GUI client: render_mode 'human' with a display)."""
         if not self._gui:
             raise BackendError("render_mode 'human' needs a GUI PyBullet client")
-        if path_points is not None:
-            pts = np.asarray(path_points)[:, :3]
-            for a, b in itertools.pairwise(pts):
-                bc.addUserDebugLine(a.tolist(), b.tolist(), [1, 0, 0], 2.0)
+        pybullet_render.draw_path(self._require(), path_points)
 
     def _require(self) -> BulletClient:
         if self._client is None:

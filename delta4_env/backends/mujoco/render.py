@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import itertools
 import os
 import warnings
 from typing import TYPE_CHECKING, Any
@@ -22,12 +21,12 @@ import mujoco
 import numpy as np
 
 from delta4_env.backends.base import display_available
+from delta4_env.backends.overlay import paint_path
 from delta4_env.errors import BackendError
 
 if TYPE_CHECKING:
     from delta4_env.backends.mujoco.backend import MuJoCoBackend
 
-PATH_RGB = (220, 30, 30)
 #: Camera: looking at the workspace from the side and above (the PyBullet backend's view).
 LOOKAT_SCALE = (1.0, 1.0, 0.6)
 DISTANCE, AZIMUTH, ELEVATION = 1.4, 125.0, -25.0
@@ -138,35 +137,24 @@ def render(
     mujoco.mj_kinematics(m, d)  # the frames of the current qpos (mj_step leaves the last ones)
     mujoco.mj_camlight(m, d)
     rgb = r.render(m, d, _camera(backend))
-    if path_points is not None and len(path_points):
-        _paint(rgb, r.scene.camera[0], np.asarray(path_points, dtype=float)[:, :3])
-    return rgb
-
-
-def _paint(rgb: np.ndarray, cam, points: np.ndarray) -> None:
-    """Paint the polyline through world ``points`` (n, 3) into ``rgb`` through the scene's GL
-    camera: each segment sampled at ~1 px, 3x3 dots (as the PyBullet backend draws it)."""
     height, width = rgb.shape[:2]
-    if len(points) > 1:
-        seg = np.linspace(0.0, 1.0, 8, endpoint=False)
-        points = np.concatenate(
-            [a + seg[:, None] * (b - a) for a, b in itertools.pairwise(points)] + [points[-1:]]
-        )
-    forward = np.asarray(cam.forward, dtype=float)
-    up = np.asarray(cam.up, dtype=float)
-    right = np.cross(forward, up)
-    rel = points - np.asarray(cam.pos, dtype=float)
-    depth = rel @ forward
-    near = cam.frustum_near
-    half_h = 0.5 * (cam.frustum_top - cam.frustum_bottom)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x_ndc = (near * (rel @ right) / depth - cam.frustum_center) / (half_h * width / height)
-        y_ndc = (near * (rel @ up) / depth - 0.5 * (cam.frustum_top + cam.frustum_bottom)) / half_h
-    visible = (depth > near) & np.isfinite(x_ndc) & np.isfinite(y_ndc)
-    cols = ((x_ndc[visible] + 1) / 2 * (width - 1)).round().astype(int)
-    rows = ((1 - y_ndc[visible]) / 2 * (height - 1)).round().astype(int)
-    for dr in (-1, 0, 1):
-        for dc in (-1, 0, 1):
-            rr, cc = rows + dr, cols + dc
-            ok = (rr >= 0) & (rr < height) & (cc >= 0) & (cc < width)
-            rgb[rr[ok], cc[ok]] = PATH_RGB
+    return paint_path(rgb, path_points, _projection(r.scene.camera[0], width, height))
+
+
+def _projection(cam, width: int, height: int):
+    """World points -> normalized device coordinates through the scene's GL camera."""
+
+    def project(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        forward = np.asarray(cam.forward, dtype=float)
+        up = np.asarray(cam.up, dtype=float)
+        right = np.cross(forward, up)
+        rel = points - np.asarray(cam.pos, dtype=float)
+        depth = rel @ forward
+        near = cam.frustum_near
+        half_h = 0.5 * (cam.frustum_top - cam.frustum_bottom)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = (near * (rel @ right) / depth - cam.frustum_center) / (half_h * width / height)
+            y = (near * (rel @ up) / depth - 0.5 * (cam.frustum_top + cam.frustum_bottom)) / half_h
+        return x, y, (depth > near) & np.isfinite(x) & np.isfinite(y)
+
+    return project
