@@ -17,6 +17,8 @@ from typing import Any
 
 import yaml
 
+from delta4_env.checks import check_int, check_number
+
 DATA_DIR = Path(__file__).resolve().parent / "data"
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
 
@@ -221,14 +223,7 @@ MAX_RATE_DIVIDER = 1000  # a residual held for at most 1 s at 1 kHz
 
 
 def _int(value: Any, option: str, low: int, high: int | None, why: str = "") -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        span = f"{low}..{high}" if high is not None else f">= {low}"
-        raise ConfigError(f"{option} must be an integer {span}, got {value!r}")
-    if value < low:
-        raise ConfigError(f"{option} must be >= {low}{why if high is None else ''}, got {value}")
-    if high is not None and value > high:
-        raise ConfigError(f"{option} must be <= {high}{why}, got {value}")
-    return value
+    return check_int(value, option, low, high, why, error=ConfigError)
 
 
 def _number(
@@ -239,20 +234,7 @@ def _number(
     *,
     low_open: bool = False,
 ) -> float:
-    if low is not None and high is not None:
-        span = f" in {'(' if low_open else '['}{low:g}, {high:g}]"
-    elif low is not None:
-        span = f" > {low:g}" if low_open else f" >= {low:g}"
-    else:
-        span = "" if high is None else f" <= {high:g}"
-    ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
-    if ok and low is not None:
-        ok = value > low if low_open else value >= low
-    if ok and high is not None:
-        ok = value <= high
-    if not ok:
-        raise ConfigError(f"{option} must be a finite number{span}, got {value!r}")
-    return float(value)
+    return check_number(value, option, low, high, low_open=low_open, error=ConfigError)
 
 
 def _has_kind(value: Any, kind: str) -> bool:

@@ -8,7 +8,6 @@ edit here.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 
 from delta4_env import disturbances as dist_mod
 from delta4_env.backends import DEFAULT_BACKEND
+from delta4_env.checks import check_int, check_number
 
 
 def controller_names() -> tuple[str, ...]:
@@ -103,46 +103,6 @@ def add_env_arguments(
 MAX_SEED = 2**32 - 1
 #: Processes a command may start per CPU: more only add memory (each holds an engine).
 WORKERS_PER_CPU = 4
-
-
-def check_int(value: Any, option: str, low: int, high: int | None = None, why: str = "") -> int:
-    """``value`` as an int within low..high, or ValueError naming ``option``."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        span = f"{low}..{high}" if high is not None else f">= {low}"
-        raise ValueError(f"{option} must be an integer {span}, got {value!r}")
-    if value < low:
-        raise ValueError(f"{option} must be >= {low}, got {value}")
-    if high is not None and value > high:
-        raise ValueError(f"{option} must be <= {high}{why}, got {value}")
-    return value
-
-
-def check_number(
-    value: Any,
-    option: str,
-    low: float | None = None,
-    high: float | None = None,
-    *,
-    low_open: bool = False,
-    unit: str = "",
-) -> float:
-    """``value`` as a finite float within [low, high] ((low, high] with ``low_open``);
-    ``unit`` names what it counts ("seconds", "kg")."""
-    if low is not None and high is not None:
-        span = f"in {'(' if low_open else '['}{low:g}, {high:g}]"
-    elif low is not None:
-        span = f"> {low:g}" if low_open else f">= {low:g}"
-    else:
-        span = "" if high is None else f"<= {high:g}"
-    what = f"a finite number{f' of {unit}' if unit else ''}{f' {span}' if span else ''}"
-    ok = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
-    if ok and low is not None:
-        ok = value > low if low_open else value >= low
-    if ok and high is not None:
-        ok = value <= high
-    if not ok:
-        raise ValueError(f"{option} must be {what}, got {value!r}")
-    return float(value)
 
 
 def check_seed(value: Any, option: str = "--seed") -> int:
