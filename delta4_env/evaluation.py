@@ -23,6 +23,13 @@ if TYPE_CHECKING:
 
 #: Adjacent joint pairs of the synchronization error eps = H e (eq 7), in its order.
 PAIRS: tuple[str, ...] = ("1&2", "2&3", "3&4", "4&1")
+#: Column names of an episode's metrics in every CSV delta4 writes (:meth:`EpisodeResult.columns`).
+METRIC_COLUMNS: tuple[str, ...] = (
+    "tracking_rmse_deg",
+    "sync_rmse_deg",
+    *(f"tracking_j{j + 1}" for j in range(4)),
+    *(f"sync_{p.replace('&', '')}" for p in PAIRS),
+)
 
 
 @runtime_checkable
@@ -96,6 +103,17 @@ class EpisodeResult:
     @property
     def mean_sync_deg(self) -> float:
         return float(np.mean(self.sync_rmse_deg))
+
+    def columns(self) -> dict[str, float]:
+        """The metrics under :data:`METRIC_COLUMNS`: means, then per joint and per pair."""
+        return metric_columns(self.tracking_rmse_deg, self.sync_rmse_deg)
+
+
+def metric_columns(tracking_deg: list[float], sync_deg: list[float]) -> dict[str, float]:
+    """Per-joint tracking and per-pair sync RMSE (deg) under :data:`METRIC_COLUMNS`."""
+    values = [float(np.mean(tracking_deg)), float(np.mean(sync_deg))]
+    values += [float(v) for v in (*tracking_deg, *sync_deg)]
+    return dict(zip(METRIC_COLUMNS, values, strict=True))
 
 
 def rmse(errors: np.ndarray) -> np.ndarray:

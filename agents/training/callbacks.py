@@ -116,17 +116,7 @@ def _callbacks(
                 "inner_steps": self.num_timesteps * config.rate_divider,
                 "wall_s": round(wall, 2),
                 "eval_wall_s": round(clock.eval_wall, 2),
-                "tracking_rmse_deg": result.mean_tracking_deg,
-                "sync_rmse_deg": result.mean_sync_deg,
-                **{f"tracking_j{j + 1}": v for j, v in enumerate(result.tracking_rmse_deg)},
-                **{
-                    k: v
-                    for k, v in zip(
-                        ("sync_12", "sync_23", "sync_34", "sync_41"),
-                        result.sync_rmse_deg,
-                        strict=True,
-                    )
-                },
+                **result.columns(),
                 "terminated": int(result.terminated),
             }
             _append_csv(out / "eval.csv", row)

@@ -15,26 +15,11 @@ from agents.config import ConfigError, TrainConfig
 from agents.residual_policy import FORMAT, metadata_path
 from agents.training import atomic, checkpoint
 from agents.training.atomic import write_text
+from delta4_env.evaluation import METRIC_COLUMNS
 
 log = logging.getLogger(__name__)
 
-CSV_FIELDS = (
-    "timesteps",
-    "inner_steps",
-    "wall_s",
-    "eval_wall_s",
-    "tracking_rmse_deg",
-    "sync_rmse_deg",
-    "tracking_j1",
-    "tracking_j2",
-    "tracking_j3",
-    "tracking_j4",
-    "sync_12",
-    "sync_23",
-    "sync_34",
-    "sync_41",
-    "terminated",
-)
+CSV_FIELDS = ("timesteps", "inner_steps", "wall_s", "eval_wall_s", *METRIC_COLUMNS, "terminated")
 OFF_POLICY = ("sac", "td3")
 
 

@@ -16,21 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from delta4_env.evaluation import run_episode
+from delta4_env.evaluation import METRIC_COLUMNS, metric_columns, run_episode
 from delta4_env.studies.scenarios import Scenario
 
 #: Metric columns of a row, after the scenario's.
 METRICS: tuple[str, ...] = (
-    "tracking_rmse_deg",
-    "sync_rmse_deg",
-    "tracking_j1",
-    "tracking_j2",
-    "tracking_j3",
-    "tracking_j4",
-    "sync_12",
-    "sync_23",
-    "sync_34",
-    "sync_41",
+    *METRIC_COLUMNS,
     "saturated_fraction",
     "steps",
     "terminated",
@@ -116,15 +107,8 @@ class SaturationCounter:
 
 def metrics_row(result: Any, saturated_fraction: float) -> dict[str, Any]:
     """The metric columns of an :class:`~delta4_env.evaluation.EpisodeResult`."""
-    tr, sy = result.tracking_rmse_deg, result.sync_rmse_deg
     return {
-        "tracking_rmse_deg": float(np.mean(tr)),
-        "sync_rmse_deg": float(np.mean(sy)),
-        **{f"tracking_j{j + 1}": float(v) for j, v in enumerate(tr)},
-        **{
-            k: float(v)
-            for k, v in zip(("sync_12", "sync_23", "sync_34", "sync_41"), sy, strict=True)
-        },
+        **metric_columns(result.tracking_rmse_deg, result.sync_rmse_deg),
         "saturated_fraction": float(saturated_fraction),
         "steps": int(result.steps),
         "terminated": bool(result.terminated),
