@@ -18,7 +18,14 @@ from baselines.controller import (
 from baselines.coupling import DELTA, RHO, CrossCoupledErrors, H, P
 from baselines.gains import GainsError, PIDGains, SMCGains, SPIDGains, SSMCGains, table1
 from baselines.pid import PID, SPID
-from baselines.registry import CONTROLLERS, display_name, make, names, register
+from baselines.registry import (
+    CONTROLLERS,
+    display_name,
+    make,
+    make_from_spec,
+    names,
+    register,
+)
 from baselines.smc import SMC, SSMC
 
 __all__ = [
@@ -44,6 +51,7 @@ __all__ = [
     "SSMCGains",
     "display_name",
     "make",
+    "make_from_spec",
     "names",
     "register",
     "table1",

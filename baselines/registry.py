@@ -91,3 +91,18 @@ def make(
                 f"gains file {os.fspath(gains)} holds {owner!r} gains, not {REGISTRY.key(name)!r}"
             )
     return build(dt=dt, description=description, **overrides)
+
+
+def make_from_spec(
+    spec: str,
+    dt: float = 1e-3,
+    description: RobotDescription | None = None,
+    gains: Any = None,
+) -> Policy:
+    """A controller by CLI spec: ``NAME`` or ``NAME:ARG`` (ARG is passed as ``path``, e.g.
+    ``residual:MODEL.zip``); ``gains`` an object or a gains.toml path (see :func:`make`)."""
+    name, _, arg = str(spec).partition(":")
+    options: dict[str, Any] = {"path": arg} if arg else {}
+    if gains is not None:
+        options["gains"] = gains
+    return make(name, dt=dt, description=description, **options)

@@ -228,18 +228,10 @@ def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def make_policy(spec: str, env: Any, gains: str | None = None) -> Any:
-    """A controller or agent by name; ``name:ARG`` passes ARG as ``path`` (residual:PATH);
-    ``gains`` is a gains.toml for it (``--gains``)."""
+    """A controller or agent for ``env`` by spec: ``name:ARG`` passes ARG as ``path``
+    (residual:PATH); ``gains`` is a gains.toml for it (``--gains``)."""
     import baselines
     from delta4_env.evaluation import core
 
-    name, _, arg = spec.partition(":")
     base = core(env)
-    options: dict[str, Any] = {"path": arg} if arg else {}
-    if gains is not None:
-        check_text_file(gains, "--gains", "gains file")
-        options["gains"] = gains
-    try:
-        return baselines.make(name, dt=base.dt, description=base.description, **options)
-    except TypeError as exc:  # an option the controller does not take (pid:ARG)
-        raise ValueError(f"controller {spec!r}: {exc}") from None
+    return baselines.make_from_spec(spec, base.dt, base.description, gains)

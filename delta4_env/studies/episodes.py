@@ -8,7 +8,6 @@ control steps at the controller's output limit, whether and why the episode ende
 
 from __future__ import annotations
 
-import importlib
 import math
 import time
 from collections.abc import Iterable
@@ -32,22 +31,11 @@ METRICS: tuple[str, ...] = (
 SATURATION_MARGIN = 1.0 - 1e-6
 
 
-def load_plugins() -> None:
-    """Import the modules that register more controllers (``residual``, ``ctc``)."""
-    for module in ("agents.registration", "baselines.ctc"):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name not in (module, module.split(".")[0]):
-                raise
-
-
 def check_controllers(specs: Iterable[str]) -> list[str]:
     """Validated controller specs (``name`` or ``name:PATH``), lower-cased names; ValueError
     naming an unknown one and the valid names."""
     import baselines
 
-    load_plugins()
     out = []
     for spec in specs:
         name, sep, arg = str(spec).strip().partition(":")
@@ -63,15 +51,10 @@ def check_controllers(specs: Iterable[str]) -> list[str]:
 
 
 def make_policy(spec: str, dt: float, description: Any, gains: Any = None) -> Any:
-    """A controller (or agent) by spec; ``name:PATH`` passes PATH as ``path``."""
+    """A controller (or agent) by spec (:func:`baselines.make_from_spec`)."""
     import baselines
 
-    load_plugins()
-    name, _, arg = spec.partition(":")
-    options: dict[str, Any] = {"path": arg} if arg else {}
-    if gains is not None:
-        options["gains"] = gains
-    return baselines.make(name, dt=dt, description=description, **options)
+    return baselines.make_from_spec(spec, dt, description, gains)
 
 
 def output_limit(policy: Any) -> float:
