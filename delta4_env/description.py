@@ -162,36 +162,14 @@ def from_dict(data: dict[str, Any]) -> RobotDescription:
     bits = data["drive"].get("encoder_bits")
     if isinstance(bits, bool) or not isinstance(bits, int) or not 4 <= bits <= 32:
         raise DescriptionError(f"drive.encoder_bits must be an integer in 4..32, got {bits!r}")
+    fields: dict[str, Any] = {
+        field: parse(data, section, key) for field, (section, key, parse) in _FIELDS.items()
+    }
+    fields["arm_azimuths"] = tuple(math.radians(a) for a in fields["arm_azimuths"])
+    fields["joint_lower"] = math.radians(fields["joint_lower"])
+    fields["joint_upper"] = math.radians(fields["joint_upper"])
     desc = RobotDescription(
-        name=str(data.get("name", "unnamed")),
-        arm_azimuths=tuple(math.radians(a) for a in _four(data, "geometry", "arm_azimuths_deg")),
-        base_radius=_positive(data, "geometry", "base_radius"),
-        platform_radius=_positive(data, "geometry", "platform_radius"),
-        upper_arm_length=_positive(data, "geometry", "upper_arm_length"),
-        lower_arm_length=_positive(data, "geometry", "lower_arm_length"),
-        rod_spacing=_positive(data, "geometry", "rod_spacing"),
-        theta_lever=_positive(data, "geometry", "theta_lever"),
-        half_sign=half_sign,
-        home_pose=_four(data, "geometry", "home_pose"),
-        upper_arm_mass=_positive(data, "inertia", "upper_arm_mass"),
-        upper_arm_radius=_positive(data, "inertia", "upper_arm_radius"),
-        rotor_inertia=_non_negative(data, "inertia", "rotor_inertia"),
-        rod_mass=_positive(data, "inertia", "rod_mass"),
-        rod_radius=_positive(data, "inertia", "rod_radius"),
-        platform_half_mass=_positive(data, "inertia", "platform_half_mass"),
-        platform_half_inertia=_positive(data, "inertia", "platform_half_inertia"),
-        payload_mass=_non_negative(data, "inertia", "payload_mass"),
-        joint_lower=math.radians(_number(data, "limits", "joint_lower_deg")),
-        joint_upper=math.radians(_number(data, "limits", "joint_upper_deg")),
-        max_joint_velocity=_positive(data, "limits", "max_joint_velocity"),
-        slide_limit=_positive(data, "limits", "slide_limit"),
-        peak_torque=_positive(data, "drive", "peak_torque"),
-        rated_torque=_positive(data, "drive", "rated_torque"),
-        command_full_scale_volts=_positive(data, "drive", "command_full_scale_volts"),
-        command_full_scale_torque=_positive(data, "drive", "command_full_scale_torque"),
-        encoder_bits=bits,
-        coulomb_friction=_four(data, "friction", "coulomb", minimum=0.0),
-        viscous_friction=_four(data, "friction", "viscous", minimum=0.0),
+        name=str(data.get("name", "unnamed")), half_sign=half_sign, encoder_bits=bits, **fields
     )
     validate(desc)
     return desc
@@ -227,6 +205,41 @@ def validate(desc: RobotDescription) -> None:
             "limits.joint_lower_deg/joint_upper_deg exclude the home pose "
             f"(q = {np.degrees(q).round(2).tolist()} deg)"
         )
+
+
+def _friction(data: dict[str, Any], section: str, key: str) -> tuple[float, ...]:
+    return _four(data, section, key, minimum=0.0)
+
+
+#: Description field <- (TOML section, key, parser); angles are read in degrees.
+_FIELDS: dict[str, tuple[str, str, Any]] = {
+    "arm_azimuths": ("geometry", "arm_azimuths_deg", _four),
+    "base_radius": ("geometry", "base_radius", _positive),
+    "platform_radius": ("geometry", "platform_radius", _positive),
+    "upper_arm_length": ("geometry", "upper_arm_length", _positive),
+    "lower_arm_length": ("geometry", "lower_arm_length", _positive),
+    "rod_spacing": ("geometry", "rod_spacing", _positive),
+    "theta_lever": ("geometry", "theta_lever", _positive),
+    "home_pose": ("geometry", "home_pose", _four),
+    "upper_arm_mass": ("inertia", "upper_arm_mass", _positive),
+    "upper_arm_radius": ("inertia", "upper_arm_radius", _positive),
+    "rotor_inertia": ("inertia", "rotor_inertia", _non_negative),
+    "rod_mass": ("inertia", "rod_mass", _positive),
+    "rod_radius": ("inertia", "rod_radius", _positive),
+    "platform_half_mass": ("inertia", "platform_half_mass", _positive),
+    "platform_half_inertia": ("inertia", "platform_half_inertia", _positive),
+    "payload_mass": ("inertia", "payload_mass", _non_negative),
+    "joint_lower": ("limits", "joint_lower_deg", _number),
+    "joint_upper": ("limits", "joint_upper_deg", _number),
+    "max_joint_velocity": ("limits", "max_joint_velocity", _positive),
+    "slide_limit": ("limits", "slide_limit", _positive),
+    "peak_torque": ("drive", "peak_torque", _positive),
+    "rated_torque": ("drive", "rated_torque", _positive),
+    "command_full_scale_volts": ("drive", "command_full_scale_volts", _positive),
+    "command_full_scale_torque": ("drive", "command_full_scale_torque", _positive),
+    "coulomb_friction": ("friction", "coulomb", _friction),
+    "viscous_friction": ("friction", "viscous", _friction),
+}
 
 
 def load(path: str | Path | None = None) -> RobotDescription:
