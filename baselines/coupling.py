@@ -29,7 +29,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from baselines.controller import ErrorSignals, ErrorSource
+from baselines.controller import ErrorSignals, ErrorSource, PlainErrors
 from baselines.kernels import cross_coupled, laplacian_rows
 
 N_JOINTS = 4
@@ -95,3 +95,10 @@ class CrossCoupledErrors(ErrorSource):
         ``e``, ``de`` (n, 4); the arithmetic is :func:`baselines.kernels.cross_coupled`."""
         e_star, de_star, ff, integral = cross_coupled(e, de, state["sync_integral"], self.beta, dt)
         return ErrorSignals(e_star, de_star, ff), {"sync_integral": integral}
+
+
+def error_source_for(gains: object) -> ErrorSource:
+    """The error source a gain set asks for: cross-coupled (eqs 10-11) when it has a ``beta``
+    (SPID, SSMC), plain otherwise (PID, SMC). The synchronous laws are the plain ones on e*."""
+    beta = getattr(gains, "beta", None)
+    return PlainErrors() if beta is None else CrossCoupledErrors(np.asarray(beta, dtype=float))

@@ -18,8 +18,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from baselines.controller import Controller, ErrorSignals, ErrorSource, PlainErrors, TimeUnit
-from baselines.coupling import CrossCoupledErrors
+from baselines.controller import Controller, ErrorSignals, TimeUnit
+from baselines.coupling import error_source_for
 from baselines.gains import PIDGains, SPIDGains, resolve
 from baselines.kernels import PID_LAW, pid_law
 from delta4_env.description import RobotDescription
@@ -51,14 +51,11 @@ class PID(Controller):
         self._ki = self.gains.array("ki")
         self._kd = self.gains.array("kd")
         super().__init__(
-            self._error_source(),
+            error_source_for(self.gains),
             dt=dt,
             description=description,
             derivative_time_unit=derivative_time_unit,
         )
-
-    def _error_source(self) -> ErrorSource:
-        return PlainErrors()
 
     def _law(
         self, sig: ErrorSignals, ddq_d: np.ndarray, dt: float, state: Mapping[str, np.ndarray]
@@ -78,6 +75,3 @@ class SPID(PID):
     name: ClassVar[str] = "spid"
     display_name: ClassVar[str] = "SPID"
     gains_type: ClassVar[type[PIDGains]] = SPIDGains
-
-    def _error_source(self) -> ErrorSource:
-        return CrossCoupledErrors(self.gains.array("beta"))

@@ -28,8 +28,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from baselines.controller import Controller, ErrorSignals, ErrorSource, PlainErrors, TimeUnit
-from baselines.coupling import CrossCoupledErrors
+from baselines.controller import Controller, ErrorSignals, TimeUnit
+from baselines.coupling import error_source_for
 from baselines.gains import SMCGains, SSMCGains, resolve
 from baselines.kernels import SMC_LAW, sliding_surface, smc_law
 from delta4_env.description import RobotDescription
@@ -67,14 +67,11 @@ class SMC(Controller):
         self._k = self.gains.array("k")
         self._eta = self.gains.array("eta")
         super().__init__(
-            self._error_source(),
+            error_source_for(self.gains),
             dt=dt,
             description=description,
             derivative_time_unit=derivative_time_unit,
         )
-
-    def _error_source(self) -> ErrorSource:
-        return PlainErrors()
 
     def sliding_variable(self, sig: ErrorSignals) -> np.ndarray:
         """s = lambda x + x_dot T (eq 14 / eq 25, sign flipped: s = -s_p), deg per time unit."""
@@ -110,6 +107,3 @@ class SSMC(SMC):
     name: ClassVar[str] = "ssmc"
     display_name: ClassVar[str] = "SSMC"
     gains_type: ClassVar[type[SMCGains]] = SSMCGains
-
-    def _error_source(self) -> ErrorSource:
-        return CrossCoupledErrors(self.gains.array("beta"))
