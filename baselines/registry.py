@@ -100,9 +100,13 @@ def make_from_spec(
     gains: Any = None,
 ) -> Policy:
     """A controller by CLI spec: ``NAME`` or ``NAME:ARG`` (ARG is passed as ``path``, e.g.
-    ``residual:MODEL.zip``); ``gains`` an object or a gains.toml path (see :func:`make`)."""
+    ``residual:MODEL.zip``); ``gains`` an object or a gains.toml path (see :func:`make`).
+    An option the controller does not take (``pid:ARG``) is a ValueError naming the spec."""
     name, _, arg = str(spec).partition(":")
     options: dict[str, Any] = {"path": arg} if arg else {}
     if gains is not None:
         options["gains"] = gains
-    return make(name, dt=dt, description=description, **options)
+    try:
+        return make(name, dt=dt, description=description, **options)
+    except TypeError as exc:
+        raise ValueError(f"controller {spec!r}: {exc}") from None

@@ -46,7 +46,7 @@ def _gravity_hold(plant: PlantConfig, q: np.ndarray, pose: np.ndarray) -> np.nda
 @pytest.fixture(scope="module")
 def hil_port() -> Iterator[str]:
     """``delta4 hil`` (the MCU emulator, PyBullet plant) on a pseudo-terminal; its device path."""
-    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", "--watchdog-periods", "200"]
+    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", "--watchdog-periods", "50"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""

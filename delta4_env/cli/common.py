@@ -234,4 +234,6 @@ def make_policy(spec: str, env: Any, gains: str | None = None) -> Any:
     from delta4_env.evaluation import core
 
     base = core(env)
+    if gains is not None:
+        check_text_file(gains, "--gains", "gains file")
     return baselines.make_from_spec(spec, base.dt, base.description, gains)

@@ -79,14 +79,17 @@ def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> B
         return DoubleIntegratorBackend(control_dt)
     valid = plants()
     if name not in valid:
-        raise ValueError(f"unknown emulator backend {name!r}: choose one of {', '.join(valid)}")
+        raise ValueError(
+            f"--backend: unknown emulator backend {name!r}: choose one of {', '.join(valid)}"
+        )
     try:
         from delta4_env.backends import make_backend
 
         return make_backend(name, plant, control_dt)
     except ImportError as exc:
         raise ValueError(
-            f"emulator backend {name!r} is not available ({exc}): try --backend integrator"
+            f"--backend: emulator backend {name!r} is not available ({exc}): "
+            "try --backend integrator"
         ) from None
 
 

@@ -28,6 +28,7 @@ import contextlib
 import enum
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,9 @@ class Lifecycle(enum.Enum):
     INACTIVE = "inactive"
     ACTIVE = "active"
     ERROR = "error"
+
+
+APPROACH_ATTEMPTS = 3  # reset's move to the start, restarted after a watchdog trip (host stall)
 
 
 class McuStoppedError(BackendError):
@@ -377,8 +381,29 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
 
     def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
         """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``
-        (:func:`.approach.approach`): how a real rig reaches an episode's start."""
-        approach(self, q_target, self.approach_speed or 0.3, settle)
+        (:func:`.approach.approach`): how a real rig reaches an episode's start.
+
+        A move stopped by the torque watchdog alone (the host stalled: the MCU zeroed the
+        torque and the brakes hold the robot where it is) is re-enabled and restarted from
+        there, at most ``APPROACH_ATTEMPTS`` times in all, with a warning; any other fault, or
+        the last attempt's, is raised. An episode's own steps are never retried.
+        """
+        for attempt in range(1, APPROACH_ATTEMPTS + 1):
+            try:
+                approach(self, q_target, self.approach_speed or 0.3, settle)
+                return
+            except McuStoppedError as exc:
+                if exc.flags & LATCHED_FAULTS & ~Fault.WATCHDOG or attempt == APPROACH_ATTEMPTS:
+                    raise
+                warnings.warn(
+                    f"reset: the approach to the start stopped ({exc}); re-enabling and "
+                    f"moving on from where the robot is (attempt {attempt + 1} of "
+                    f"{APPROACH_ATTEMPTS})",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                self._state = Lifecycle.INACTIVE
+                self.activate()
 
     def step(self, tau: Any) -> None:
         """Refuse a bad command before anything is sent (the contract), and, this being a real
