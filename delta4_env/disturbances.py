@@ -125,9 +125,32 @@ PAPER_RIG = Disturbances(
     velocity_from_difference=True,  # the MCU differentiates counts over one 1 ms period
 )
 
+#: The paper's rig from its physical error sources (delta4_env/rig, docs/rig-model.md),
+#: fitted on PID and SMC's rows of Tables 2-3 only, rated mapping (8 V = 1.3 N m):
+#: ``delta4 calibrate --fit pid,smc --trials 400 --mapping rated --backend analytic --seeds 3
+#: --recheck-seeds 5 --candidates 3 --seed 0`` (delta4_env/data/rig-calibrated.toml).
+CALIBRATED_RIG = Disturbances(
+    coulomb=(0.00981584, 0.00842211, 0.0476147, 0.119065),
+    viscous=(0.000794036, 0.0229185, 0.0184418, 0.0076932),
+    quantize_encoder=True,
+    encoder_counts_per_rev=4508,
+    velocity_from_difference=True,
+    ripple_amplitude=(0.0528627, 0.0555976, 0.0619746, 0.0019511),
+    ripple_periods=24,
+    ripple_phase=None,
+    payload_mass=0.0348425,
+    link_mass_error=0.29632,
+    breakaway=(0.0517486, 0.0714499, 0.0765514, 0.0710769),
+    drive_gain=(0.974497, 0.971005, 0.991964, 1.01076),
+    drive_offset=(-0.00179536, -0.00480776, -0.00444795, -0.00230386),
+    drive_lag=0.00161047,
+    loop_delay=0.00033425,
+)
+
 PRESETS: dict[str, Disturbances] = {
     "none": Disturbances(),
     "paper-rig": PAPER_RIG,
+    "paper-rig-calibrated": CALIBRATED_RIG,
     "friction": Disturbances(coulomb=PAPER_RIG.coulomb, viscous=PAPER_RIG.viscous),
     "ripple": Disturbances(
         ripple_amplitude=PAPER_RIG.ripple_amplitude,

@@ -203,8 +203,6 @@ def test_convergence_reports_whether_the_search_settled():
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, argv, needle):
     from delta4_env.cli import main
 
-    if "calibrate" not in main.SUBCOMMANDS:
-        monkeypatch.setattr(main, "SUBCOMMANDS", (*main.SUBCOMMANDS, "calibrate"))
     try:
         code = main.main(["calibrate", "--out", str(tmp_path / "c"), "--quiet", *argv])
     except SystemExit as exc:  # argparse's own refusals
@@ -223,8 +221,6 @@ def test_calibrate_end_to_end_writes_a_loadable_preset_and_resumes(tmp_path, mon
     study reruns no trial; a new study into the same directory is refused."""
     from delta4_env.cli import main
 
-    if "calibrate" not in main.SUBCOMMANDS:
-        monkeypatch.setattr(main, "SUBCOMMANDS", (*main.SUBCOMMANDS, "calibrate"))
     out = tmp_path / "cal"
     argv = [
         "calibrate", "--out", str(out), "--trials", "3", "--duration", "0.2", "--seeds", "1",

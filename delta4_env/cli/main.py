@@ -14,7 +14,9 @@ import sys
 
 from delta4_env.errors import Delta4Error
 
-SUBCOMMANDS = ("benchmark", "evaluate", "perf", "train", "hil", "robustness", "tune")
+SUBCOMMANDS = (
+    "benchmark", "evaluate", "perf", "train", "hil", "robustness", "tune", "calibrate",
+)  # fmt: skip
 
 
 class OneLineParser(argparse.ArgumentParser):

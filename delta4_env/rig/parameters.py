@@ -221,4 +221,13 @@ NOT_MODELLED: dict[str, str] = {
     "rod compliance": "a 0.55 m carbon tube of 8 mm under the platform's ~5 N load stretches "
     "by ~1e-4 mm (E = 100 GPa): negligible at the joints",
     "DAC quantization": "12 bits over the +-8 V range: 3.9 mV steps, below the drive offsets",
+    "MCU velocity filter": "the sensor model differences the counts over exactly one 1 ms "
+    "period (delta4_env.disturbances.SensorModel); a longer window or a low-pass filter on the "
+    "MCU would need a sensor-model field (not part of the rig table yet)",
+    "parallelogram binding": "with rod pairs of unequal length the four parallelograms "
+    "over-constrain the platform by one; the rigid backends cannot hold such a mechanism, the "
+    "rig takes the mismatch in ball-joint play and compliance with pose-dependent internal "
+    "forces: a candidate for slow, per-joint torques (docs/rig-model.md), not modelled",
+    "cable drag": "motor and encoder cables bent by the arms: a pose-dependent torque per "
+    "joint, unknown, not modelled",
 }

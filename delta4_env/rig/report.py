@@ -84,3 +84,27 @@ def report_markdown(doc: dict[str, Any]) -> str:
         verdict = sens[name]["verdict"] if name in sens else "fixed"
         lines.append(f"| {name} | {text} {p['unit']} | {p['low']:g}-{p['high']:g} | {verdict} |")
     return "\n".join(lines) + "\n"
+
+
+def disturbances_literal(dist: Any, name: str = "PAPER_RIG") -> str:
+    """``dist`` as the Python literal of a preset in :mod:`delta4_env.disturbances` (the fields
+    that differ from the defaults, 6 significant digits)."""
+    import dataclasses
+
+    from delta4_env.disturbances import Disturbances
+
+    default = Disturbances()
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, tuple):
+            return "(" + ", ".join(fmt(x) for x in v) + ")"
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return repr(v)
+
+    lines = [f"{name} = Disturbances("]
+    for f in dataclasses.fields(Disturbances):
+        v = getattr(dist, f.name)
+        if v != getattr(default, f.name):
+            lines.append(f"    {f.name}={fmt(v)},")
+    return "\n".join(lines) + "\n)\n"
