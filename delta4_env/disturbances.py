@@ -168,7 +168,8 @@ DEFAULT_PRESET = "paper-rig"
 
 
 def preset(name: str | Disturbances) -> Disturbances:
-    """A preset by name (or a :class:`Disturbances` passed through)."""
+    """A preset by name, a rig file (``*.toml``, the ``preset.toml`` of ``delta4 calibrate``:
+    :func:`rig_file`), or a :class:`Disturbances` passed through."""
     if isinstance(name, Disturbances):
         return name
     if not isinstance(name, str):
@@ -176,6 +177,8 @@ def preset(name: str | Disturbances) -> Disturbances:
             f"disturbance must be a preset name ({', '.join(PRESETS)}) or a Disturbances, "
             f"got {name!r}"
         )
+    if name.endswith(".toml"):
+        return rig_file(name)
     try:
         return PRESETS[name]
     except KeyError:
@@ -240,3 +243,24 @@ class SensorModel:
         self.angle_std = dist.angle_noise_std
         self.velocity_std = dist.velocity_noise_std
         self.active = dist.has_sensor_effects
+
+
+def rig_file(path: str) -> Disturbances:
+    """The disturbance set of a rig file (:meth:`delta4_env.rig.RigModel.from_toml`) for the
+    shipped robot description. A rig whose command mapping differs from the description's
+    (``--mapping datasheet``) also changes what the controllers' volts mean: refused here,
+    build it in Python with ``RigModel.description`` and ``RigModel.disturbances``."""
+    from delta4_env.description import load
+    from delta4_env.rig.model import RigModel
+
+    rig = RigModel.from_toml(path)
+    base = load()
+    mapped = rig.description(base)
+    if mapped.command_full_scale_torque != base.command_full_scale_torque:
+        raise ValueError(
+            f"rig file {path}: its command mapping ({mapped.command_full_scale_torque:g} N m at "
+            f"{mapped.command_full_scale_volts:g} V) is not the robot description's "
+            f"({base.command_full_scale_torque:g} N m): use RigModel.description() and "
+            "RigModel.disturbances() in Python"
+        )
+    return rig.disturbances(base)

@@ -119,6 +119,11 @@ def _files() -> dict[str, bytes | str | None]:
         "hp_buffer.yaml": "buffer_size: 1000000000000\n",
         "hp_batch.yaml": "batch_size: 0\n",
         "hp_gamma.yaml": "gamma: 2.0\n",
+        "rig_garbage.toml": "[rig\ncoulomb = 1\n",
+        "rig_range.toml": "[rig]\ncoulomb = 0.9\n",
+        "rig_unknown.toml": "[rig]\nstiction = 0.1\n",
+        "rig_notable.toml": "coulomb = 0.01\n",
+        "rig_datasheet.toml": "[rig]\ntorque_at_full_scale = 3.8\n",
         "hp_netarch.yaml": "policy_kwargs:\n  net_arch: [-1]\n",
         "hp_threads.yaml": "torch_threads: 0\n",
         "hp_nan.yaml": "learning_rate: .nan\n",
@@ -152,6 +157,7 @@ PF = ("perf", "--backend", "analytic")
 HIL = ("hil", "--backend", "integrator")
 RB = ("robustness", "--samples", "2", "--backend", "analytic", "--duration", "0.05", "--quiet")
 TU = ("tune", "--controller", "ssmc", "--trials", "1", "--duration", "0.05", "--quiet")
+CA = ("calibrate", "--trials", "1", "--duration", "0.05", "--quiet")
 
 
 def _cases() -> list[Case]:
@@ -482,6 +488,26 @@ def _cases() -> list[Case]:
     add("tune", (*TU, "--out", "tu", "--backend", "bogus"), "bogus")
     add("tune", (*TU, "--out", "taken"), "taken", "taken")
     add("tune", (*TU, "--out", READ_ONLY), "--out", "ro/")
+    for name in ("rig_garbage", "rig_range", "rig_unknown", "rig_notable", "rig_datasheet"):
+        add("evaluate", (*EV, "--disturbance", f"{name}.toml"), name, f"{name}.toml")
+    add("evaluate", (*EV, "--disturbance", "absent.toml"), "absent.toml")
+    for option, values in (
+        ("--fit", ("pid,spid,smc,ssmc", "lqr", "pid,pid", "")),
+        ("--trials", ("0", "-3", "x")),
+        ("--seeds", ("0",)),
+        ("--recheck-seeds", ("0",)),
+        ("--candidates", ("0",)),
+        ("--mapping", ("peak",)),
+        ("--payload", ("-1", "nan")),
+        ("--fix", ("coulomb", "coulomb=9", "nosuch=1")),
+        ("--max-saturation", ("0", "2")),
+        ("--duration", ("0", "nan")),
+        ("--backend", ("bogus",)),
+    ):
+        for value in values:
+            add("calibrate", (*CA, "--out", "ca", option, value), option)
+    add("calibrate", (*CA, "--out", "taken"), "taken", "taken")
+    add("calibrate", (*CA, "--out", READ_ONLY), "--out", "ro/")
     ids = collections.Counter()
     out = []
     for case in c:

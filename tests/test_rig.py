@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from delta4_env.description import load
@@ -113,3 +115,38 @@ def test_the_batched_path_runs_the_drive_chain_like_the_env():
     finally:
         env.close()
         ideal.close()
+
+
+def test_the_named_calibrated_preset_is_the_shipped_rig_file():
+    """``paper-rig-calibrated`` (a literal in disturbances.py, which the rig package imports)
+    is the disturbance set of delta4_env/data/rig-calibrated.toml, to its 6 digits."""
+    from importlib.resources import files
+
+    from delta4_env.disturbances import preset
+
+    rig = RigModel.from_toml(files("delta4_env") / "data" / "rig-calibrated.toml")
+    assert rig.description(DESC) == DESC  # the rated mapping is the description's own
+    named, shipped = preset("paper-rig-calibrated"), rig.disturbances(DESC)
+    for field in dataclasses.fields(named):
+        a, b = getattr(named, field.name), getattr(shipped, field.name)
+        if isinstance(a, float) or (isinstance(a, tuple) and all(isinstance(x, float) for x in a)):
+            assert a == pytest.approx(b, rel=1e-5), field.name
+        else:
+            assert a == b, field.name
+
+
+def test_a_rig_file_is_a_disturbance_preset_on_the_command_line(tmp_path):
+    """``--disturbance DIR/preset.toml``: the shipped rig file gives the named preset; a rig
+    whose mapping is not the description's (datasheet) is refused, naming both mappings."""
+    from importlib.resources import files
+
+    from delta4_env.disturbances import preset
+
+    path = str(files("delta4_env") / "data" / "rig-calibrated.toml")
+    assert (
+        preset(path).encoder_counts_per_rev == preset("paper-rig-calibrated").encoder_counts_per_rev
+    )
+    datasheet = tmp_path / "datasheet.toml"
+    datasheet.write_text("[rig]\ntorque_at_full_scale = 3.8\n")
+    with pytest.raises(ValueError, match=r"3.8 N m at 8 V.*1.3 N m"):
+        preset(str(datasheet))

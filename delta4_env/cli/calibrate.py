@@ -122,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
         fixed=args.fix,
         max_saturation=args.max_saturation,
     )
+    from delta4_env.cli import common
+
+    common.check_workers(args.workers)
+    common.check_out_dir(args.out)  # before Ray starts
     doc = calibrate.run(
         config,
         args.out,

@@ -71,7 +71,8 @@ def add_env_arguments(
     parser.add_argument(
         "--disturbance",
         default=dist_mod.DEFAULT_PRESET,
-        help=f"disturbance preset: {', '.join(dist_mod.PRESETS)} (default %(default)s)",
+        help=f"disturbance preset: {', '.join(dist_mod.PRESETS)}, or a rig file "
+        "(DIR/preset.toml of delta4 calibrate) (default %(default)s)",
     )
     parser.add_argument(
         "--fault",
