@@ -14,7 +14,6 @@ Writes DIR/calibration.json (printed with ``--json``), DIR/preset.toml (a rig fi
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 
@@ -126,17 +125,10 @@ def run(args: argparse.Namespace) -> int:
 
     common.check_workers(args.workers)
     common.check_out_dir(args.out)  # before Ray starts
-    doc = calibrate.run(
-        config,
-        args.out,
-        address=args.address,
-        workers=args.workers,
-        resume=args.resume,
-        progress=not args.quiet,
-    )
-    if args.json:
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+    from delta4_env.cli.study import run_study
+
+    doc = run_study(calibrate.run, config, args)
+    if doc is None:  # --json
         return 0
     print(
         f"delta4 calibrate: {doc['trials_finished']} trials in {doc['search_wall_s']:.0f} s -> "

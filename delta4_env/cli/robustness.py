@@ -13,8 +13,6 @@ stderr.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 
 def add_study_arguments(p: argparse.ArgumentParser, default_backend: str) -> None:
@@ -123,17 +121,10 @@ def run(args: argparse.Namespace) -> int:
         batched=not args.no_batch,
         description=args.description,
     )
-    doc = robustness.run(
-        config,
-        args.out,
-        address=args.address,
-        workers=args.workers,
-        resume=args.resume,
-        progress=not args.quiet,
-    )
-    if args.json:
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+    from delta4_env.cli.study import run_study
+
+    doc = run_study(robustness.run, config, args)
+    if doc is None:  # --json
         return 0
     print(
         f"delta4 robustness: {doc['samples']} scenarios x {len(doc['controllers'])} controllers "

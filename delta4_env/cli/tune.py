@@ -12,7 +12,6 @@ re-checked on PyBullet) and DIR/report.png.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from delta4_env.cli.robustness import add_study_arguments
@@ -66,17 +65,10 @@ def run(args: argparse.Namespace) -> int:
         recheck_seeds=args.recheck_seeds,
         description=args.description,
     )
-    doc = tune.run(
-        config,
-        args.out,
-        address=args.address,
-        workers=args.workers,
-        resume=args.resume,
-        progress=not args.quiet,
-    )
-    if args.json:
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+    from delta4_env.cli.study import run_study
+
+    doc = run_study(tune.run, config, args)
+    if doc is None:  # --json
         return 0
     print(
         f"delta4 tune: {doc['trials_finished']} trials in {doc['search_wall_s']:.1f} s -> "

@@ -233,12 +233,8 @@ def run(
     config.validate()
     out = Path(out)
     t0 = time.perf_counter()
-    engine.check_dir(out, KIND, resume)
-    cluster = engine.connect(address)
-    try:
-        stored = engine.prepare_dir(out, KIND, dataclasses.asdict(config), resume)
-        if cluster.address is None:
-            engine.warm_caches()
+    with engine.study_session(out, KIND, resume, address) as cluster:
+        stored = engine.prepare(out, KIND, dataclasses.asdict(config), resume, cluster)
         space = cal.search_space(stored["mapping"], stored["payload"], stored["fixed"])
         common = search_common(stored)
         param_space: dict[str, Any] = {
@@ -291,8 +287,6 @@ def run(
                 f"sensitivity trials failed ({(se.errors or se.missing)[0]}); "
                 "continue with --resume"
             )
-    finally:
-        engine.disconnect(cluster)
     wall = time.perf_counter() - t0
     # ---- only now: the held-out rows, for the report --------------------------------------
     doc = _report(

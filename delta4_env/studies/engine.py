@@ -428,6 +428,25 @@ def session(address: str | None, num_cpus: int | None = None):
         disconnect(cluster)
 
 
+@contextlib.contextmanager
+def study_session(out: str | Path, kind: str, resume: bool, address: str | None):
+    """``with study_session(out, KIND, resume, address) as cluster:`` the study directory
+    checked (:func:`check_dir`) before Ray starts, then :func:`session`."""
+    check_dir(out, kind, resume)
+    with session(address) as cluster:
+        yield cluster
+
+
+def prepare(
+    out: str | Path, kind: str, config: dict[str, Any], resume: bool, cluster: Cluster
+) -> dict[str, Any]:
+    """:func:`prepare_dir`; on a local cluster the numba caches warmed once in the driver."""
+    stored = prepare_dir(out, kind, config, resume)
+    if cluster.address is None:
+        warm_caches()
+    return stored
+
+
 def check_workers(workers: int | None) -> int | None:
     """``--workers``: None or an integer >= 1."""
     if workers is None:

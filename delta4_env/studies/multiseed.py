@@ -126,9 +126,7 @@ def run_seeds(
     base_doc["command"] = cfg.command
     out = Path(out)
     t0 = time.perf_counter()
-    engine.check_dir(out, KIND, resume)
-    cluster = engine.connect(address)
-    try:
+    with engine.study_session(out, KIND, resume, address) as cluster:
         slots = min(workers or len(seeds), len(seeds))
         cpus = cpus_per_trial or max(1, cluster.cpus // max(1, slots))
         study = {
@@ -138,15 +136,11 @@ def run_seeds(
             "cpus_per_trial": None if resume else cpus,  # on resume: the stored study's
             "hyperparameter_file": hyperparameter_file,
         }
-        stored = engine.prepare_dir(out, KIND, study, resume)
-        if cluster.address is None:
-            engine.warm_caches()
+        stored = engine.prepare(out, KIND, study, resume, cluster)
         grid = engine.run_grid(
             KIND, seed_trial, len(stored["seeds"]), stored, out, workers=workers,
             cpus_per_trial=stored["cpus_per_trial"], resume=resume, progress=progress,
         )  # fmt: skip
-    finally:
-        engine.disconnect(cluster)
     if grid.errors:
         raise engine.StudyError(
             f"{len(grid.errors)} seed(s) failed (first: {grid.errors[0]}); continue with --resume"

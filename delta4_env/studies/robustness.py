@@ -150,19 +150,15 @@ def run(
     config.validate()
     out = Path(out)
     t0 = time.perf_counter()
-    engine.check_dir(out, KIND, resume)
-    cluster = engine.connect(address)
-    try:
+    with engine.study_session(out, KIND, resume, address) as cluster:
         slots = min(workers or cluster.cpus, cluster.cpus)
         if config.chunk is None and not resume:  # on resume: the stored study's
             config.chunk = auto_chunk(config.samples, slots)
         given = dataclasses.asdict(config)
         if resume:
             given.update({k: asked[k] for k in ("duration", "recheck", "chunk")})
-        stored = engine.prepare_dir(out, KIND, given, resume)
+        stored = engine.prepare(out, KIND, given, resume, cluster)
         grid_jobs = jobs(stored)
-        if cluster.address is None:
-            engine.warm_caches()
         grid = engine.run_grid(
             KIND,
             trial,
@@ -173,8 +169,6 @@ def run(
             resume=resume,
             progress=progress,
         )
-    finally:
-        engine.disconnect(cluster)
     if grid.errors:
         raise engine.StudyError(
             f"{len(grid.errors)} trial(s) failed (first: {grid.errors[0]}); fix the cause and "

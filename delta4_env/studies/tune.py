@@ -187,12 +187,8 @@ def run(
     config.validate()
     out = Path(out)
     t0 = time.perf_counter()
-    engine.check_dir(out, KIND, resume)
-    cluster = engine.connect(address)
-    try:
-        stored = engine.prepare_dir(out, KIND, dataclasses.asdict(config), resume)
-        if cluster.address is None:
-            engine.warm_caches()
+    with engine.study_session(out, KIND, resume, address) as cluster:
+        stored = engine.prepare(out, KIND, dataclasses.asdict(config), resume, cluster)
         bounds = BOUNDS[stored["controller"]]
         space = {k: tune.loguniform(lo, hi) for k, (lo, hi) in bounds.items()}
         space["common"] = stored
@@ -237,8 +233,6 @@ def run(
             raise engine.StudyError(
                 f"re-check trials failed ({(rep.errors or rep.missing)[0]}); continue with --resume"
             )
-    finally:
-        engine.disconnect(cluster)
     wall = time.perf_counter() - t0
     doc = _report(stored, search, best_i, factors, table1_trial, rep, wall, workers, cluster)
     _write(out, stored, doc, factors)

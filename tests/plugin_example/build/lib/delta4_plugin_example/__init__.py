@@ -1,1 +1,0 @@
-"""An example delta4 plugin: nothing in delta4 names it; its entry points register it."""
