@@ -130,21 +130,21 @@ PAPER_RIG = Disturbances(
 #: ``delta4 calibrate --fit pid,smc --trials 400 --mapping rated --backend analytic --seeds 3
 #: --recheck-seeds 5 --candidates 3 --seed 0`` (delta4_env/data/rig-calibrated.toml).
 CALIBRATED_RIG = Disturbances(
-    coulomb=(0.00981584, 0.00842211, 0.0476147, 0.119065),
-    viscous=(0.000794036, 0.0229185, 0.0184418, 0.0076932),
+    coulomb=(0.00623902, 0.0117894, 0.026615, 0.0164428),
+    viscous=(0.00981429, 0.00774003, 0.0216459, 0.000108657),
     quantize_encoder=True,
-    encoder_counts_per_rev=4508,
+    encoder_counts_per_rev=4052,
     velocity_from_difference=True,
-    ripple_amplitude=(0.0528627, 0.0555976, 0.0619746, 0.0019511),
+    ripple_amplitude=(0.0512966, 0.0520063, 0.00190571, 0.0050164),
     ripple_periods=24,
     ripple_phase=None,
-    payload_mass=0.0348425,
-    link_mass_error=0.29632,
-    breakaway=(0.0517486, 0.0714499, 0.0765514, 0.0710769),
-    drive_gain=(0.974497, 0.971005, 0.991964, 1.01076),
-    drive_offset=(-0.00179536, -0.00480776, -0.00444795, -0.00230386),
-    drive_lag=0.00161047,
-    loop_delay=0.00033425,
+    payload_mass=0.0462259,
+    link_mass_error=0.32209,
+    breakaway=(0.0114141, 0.0725119, 0.0555656, 0.0701003),
+    drive_gain=(1.00723, 0.973971, 0.989839, 0.983976),
+    drive_offset=(0.00211512, -0.00442725, -0.00152952, -0.00292502),
+    drive_lag=0.000910015,
+    loop_delay=0.000338258,
 )
 
 PRESETS: dict[str, Disturbances] = {

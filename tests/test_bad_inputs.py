@@ -488,6 +488,9 @@ def _cases() -> list[Case]:
     add("tune", (*TU, "--out", "tu", "--backend", "bogus"), "bogus")
     add("tune", (*TU, "--out", "taken"), "taken", "taken")
     add("tune", (*TU, "--out", READ_ONLY), "--out", "ro/")
+    for value in ("-1", "nan", "99"):
+        add("tune", (*TU, "--out", "tu", "--payload", value), "--payload")
+        add("robustness", (*RB, "--out", "st", "--payload", value), "--payload")
     for name in ("rig_garbage", "rig_range", "rig_unknown", "rig_notable", "rig_datasheet"):
         add("evaluate", (*EV, "--disturbance", f"{name}.toml"), name, f"{name}.toml")
     add("evaluate", (*EV, "--disturbance", "absent.toml"), "absent.toml")

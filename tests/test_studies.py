@@ -236,3 +236,20 @@ def test_resume_of_no_foreign_or_corrupt_study_is_refused_and_nothing_is_overwri
     assert cli([*argv[:-2], "--out", str(foreign)]) == 2
     assert "already holds a study" in capsys.readouterr().err
     assert study.read_text() == before
+
+
+def test_a_known_payload_rides_on_every_scenario_and_every_tuning_episode():
+    """--payload KG: robustness adds it to each scenario's drawn payload (the CSV shows the
+    sum); tune's episodes carry it (a heavier platform tracks worse under the same gains)."""
+    from delta4_env.studies import robustness, tune
+
+    base = {"seed": 3, "duration": 0.2}
+    plain = robustness.draw(base, range(4))
+    loaded = robustness.draw({**base, "payload": 0.1}, range(4))
+    for a, b in zip(plain, loaded, strict=True):
+        assert b.payload_kg == pytest.approx(a.payload_kg + 0.1)
+        assert b.disturbances().payload_mass == pytest.approx(a.disturbances().payload_mass + 0.1)
+    gains = tune.gains_from_factors("ssmc", {})
+    light = tune.evaluate("ssmc", gains, "circle", "analytic", 1, 0.5)
+    heavy = tune.evaluate("ssmc", gains, "circle", "analytic", 1, 0.5, payload=0.3)
+    assert heavy["tracking_rmse_deg"] > light["tracking_rmse_deg"]

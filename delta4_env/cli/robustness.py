@@ -44,6 +44,13 @@ def add_study_arguments(p: argparse.ArgumentParser, default_backend: str) -> Non
         "--resume", action="store_true", help="continue the killed study in --out (Tuner.restore)"
     )
     p.add_argument("--description", default=None, metavar="TOML", help="robot description file")
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="a known tool mass at the platform centre, added to every episode (kg)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
@@ -69,6 +76,8 @@ def check_study_arguments(args: argparse.Namespace) -> None:
     desc = load(args.description)
     trajectory = resolve(args.trajectory)
     joint_reference(desc, trajectory, duration or trajectory.period, 1e-3)
+    if args.payload is not None:
+        common.check_number(args.payload, "--payload", 0.0, 5.0, unit="kg")
     common.check_out_dir(args.out)
 
 
@@ -120,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         recheck=args.recheck,
         batched=not args.no_batch,
         description=args.description,
+        payload=args.payload,
     )
     from delta4_env.cli.study import run_study
 

@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         recheck_seeds=args.recheck_seeds,
         description=args.description,
+        payload=args.payload,
     )
     from delta4_env.cli.study import run_study
 

@@ -456,6 +456,15 @@ def check_workers(workers: int | None) -> int | None:
     return workers
 
 
+def check_payload(payload: float | None) -> float | None:
+    """``--payload``: None, or a tool mass in [0, 5] kg."""
+    if payload is None:
+        return None
+    from delta4_env.checks import check_number
+
+    return check_number(payload, "--payload", 0.0, 5.0, unit="kg", error=StudyError)
+
+
 def check_backend(spec: str) -> str:
     """A registered *simulated* backend: a study cannot place a real robot a thousand times."""
     from delta4_env.backends.registry import backend_class

@@ -53,6 +53,7 @@ class RobustnessConfig:
     recheck: int | None = None  # scenarios re-run on PyBullet; None: 8 off PyBullet, else 0
     batched: bool = True  # batch the analytic backend's scenarios
     description: str | None = None
+    payload: float | None = None  # kg, a known tool on top of every scenario's drawn payload
 
     def validate(self) -> RobustnessConfig:
         if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 1:
@@ -66,6 +67,7 @@ class RobustnessConfig:
             self.duration = float(traj.period)
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise engine.StudyError(f"--duration must be > 0 s, got {self.duration!r}")
+        self.payload = engine.check_payload(self.payload)
         if self.chunk is not None and (not isinstance(self.chunk, int) or self.chunk < 1):
             raise engine.StudyError(f"--chunk must be an integer >= 1, got {self.chunk!r}")
         if self.recheck is None:
@@ -96,10 +98,20 @@ def jobs(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def draw(config: dict[str, Any], indices: Any) -> list[scenarios.Scenario]:
+    """The study's scenarios ``indices``: each drawn from (seed, index), plus the study's known
+    payload (``--payload``) on top of its drawn one."""
+    scns = scenarios.draw_many(config["seed"], indices, config["duration"])
+    extra = float(config.get("payload") or 0.0)
+    if not extra:
+        return scns
+    return [dataclasses.replace(s, payload_kg=s.payload_kg + extra) for s in scns]
+
+
 def run_job(config: dict[str, Any], job: dict[str, Any]) -> list[dict[str, Any]]:
     """The rows of one job (a chunk of scenarios on one backend)."""
     lo, hi = job["scenarios"]
-    scns = scenarios.draw_many(config["seed"], range(lo, hi), config["duration"])
+    scns = draw(config, range(lo, hi))
     args = (scns, config["controllers"], config["trajectory"], config["duration"])
     rows = None
     if job["backend"] == "analytic" and config.get("batched", True):
@@ -190,7 +202,7 @@ def _rows(metrics: dict[str, Any], index: int, config: dict[str, Any]) -> list[d
     for r in rows:
         i = int(r["scenario"])
         if i not in cache:
-            cache[i] = scenarios.draw(config["seed"], i, config["duration"]).as_dict()
+            cache[i] = draw(config, [i])[0].as_dict()
         r.update({**cache[i], **r})
         r["trial"] = index
         r["node_id"] = metrics.get("node_id")

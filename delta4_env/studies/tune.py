@@ -55,6 +55,7 @@ class TuneConfig:
     recheck_seeds: int = 3  # episodes per (trajectory, gains) in the PyBullet report
     recheck_backend: str = RECHECK_BACKEND
     description: str | None = None
+    payload: float | None = None  # kg, a known tool at the platform centre in every episode
 
     def validate(self) -> TuneConfig:
         key = str(self.controller).strip().lower()
@@ -72,6 +73,7 @@ class TuneConfig:
                 f"--objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}"
             )
         engine.check_backend(self.backend)
+        self.payload = engine.check_payload(self.payload)
         engine.check_backend(self.recheck_backend)
         for name in ("seeds", "recheck_seeds"):
             v = getattr(self, name)
@@ -110,13 +112,20 @@ def evaluate(
     seeds: int,
     duration: float | None = None,
     description: str | None = None,
+    payload: float | None = None,
 ) -> dict[str, Any]:
-    """Mean tracking and sync RMSE (deg) over episodes seeded 0..seeds-1, paper-rig preset."""
+    """Mean tracking and sync RMSE (deg) over episodes seeded 0..seeds-1, paper-rig preset
+    (with ``payload`` kg more at the platform centre)."""
+    from delta4_env.disturbances import PAPER_RIG
     from delta4_env.env import Delta4TrackEnv
 
+    dist = PAPER_RIG
+    if payload:
+        dist = dataclasses.replace(PAPER_RIG, payload_mass=PAPER_RIG.payload_mass + payload)
     env = Delta4TrackEnv(
-        trajectory=trajectory, duration=duration, backend=backend, description=description
-    )
+        trajectory=trajectory, duration=duration, backend=backend, description=description,
+        disturbance=dist,
+    )  # fmt: skip
     try:
         runs = []
         for s in range(seeds):
@@ -142,7 +151,7 @@ def search_trial(config: dict[str, Any]) -> dict[str, Any]:
     gains = gains_from_factors(c["controller"], factors)
     m = evaluate(
         c["controller"], gains, c["trajectory"], c["backend"], c["seeds"], c["duration"],
-        c.get("description"),
+        c.get("description"), c.get("payload"),
     )  # fmt: skip
     return {
         "objective": score(m["tracking_rmse_deg"], m["sync_rmse_deg"], c["objective"], m["failed"]),
@@ -164,7 +173,7 @@ def report_trial(config: dict[str, Any]) -> dict[str, Any]:
     duration = c["duration"]  # None: each trajectory's own period
     m = evaluate(
         c["controller"], gains, job["trajectory"], c["recheck_backend"], c["recheck_seeds"],
-        duration, c.get("description"),
+        duration, c.get("description"), c.get("payload"),
     )  # fmt: skip
     return {**job, **m, **engine.trial_context()}
 
