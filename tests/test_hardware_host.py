@@ -719,3 +719,43 @@ def test_on_mcu_needs_the_serial_backend_and_a_paper_law() -> None:
         on_mcu_policy(baselines.make("ssmc", dt=DT), object())
     with pytest.raises(ValueError, match="pid, spid, smc or ssmc"):
         law_params_from_controller(baselines.make("ctc", dt=DT))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_host_stall_during_the_approach_restarts_it_and_an_episode_stall_does_not(
+    kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Reset's move to the start: a stall past the torque watchdog (the MCU zeroes the torque,
+    the brake holds) is acknowledged and the move restarted from where the robot is, with a
+    warning, no e-stop; the same stall during an episode's steps e-stops, as any stop does."""
+    from delta4_env.hardware import host as host_mod
+
+    real_step, calls = host_mod.SerialBackend.step, {"n": 0}
+
+    def stalling_step(self, tau):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            time.sleep(0.05)  # 50 periods: well past the watchdog
+        return real_step(self, tau)
+
+    rig = Rig(kind, watchdog_periods=20)  # 20 ms: a 50 ms stall trips it, CI noise does not
+    try:
+        _stall_then_restart(rig, host_mod, stalling_step, real_step, monkeypatch)
+    finally:
+        rig.close()
+
+
+def _stall_then_restart(rig, host_mod, stalling_step, real_step, monkeypatch) -> None:
+    host = rig.connect(reset_tolerance=0.02)
+    target = rig.plant.joint_state()[0] + np.array([0.1, -0.05, 0.08, 0.0])
+    monkeypatch.setattr(host_mod.SerialBackend, "step", stalling_step)
+    with pytest.warns(RuntimeWarning, match="approach to the start stopped.*attempt 2 of 3"):
+        host.reset(target, np.zeros(4), np.zeros(4))
+    assert host.state == L.ACTIVE
+    assert np.max(np.abs(host.joint_state()[0] - target)) < 0.02
+    monkeypatch.setattr(host_mod.SerialBackend, "step", real_step)
+    host.step(np.zeros(4))
+    time.sleep(0.05)
+    with pytest.raises(BackendError, match="WATCHDOG"):
+        host.step(np.zeros(4))
+    assert host.state == L.ERROR

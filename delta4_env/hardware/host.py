@@ -67,6 +67,11 @@ class Lifecycle(enum.Enum):
 APPROACH_ATTEMPTS = 3  # reset's move to the start, restarted after a watchdog trip (host stall)
 
 
+def _watchdog_only(exc: McuStoppedError) -> bool:
+    """The MCU stopped for its torque watchdog alone (a host stall), nothing else latched."""
+    return bool(exc.flags & Fault.WATCHDOG) and not exc.flags & LATCHED_FAULTS & ~Fault.WATCHDOG
+
+
 class McuStoppedError(BackendError):
     """The MCU left ENABLED by itself; the message names the cause (:func:`.stop_cause`)."""
 
@@ -120,6 +125,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         ):
             raise ValueError(f"approach_speed must be > 0 rad/s or None, got {approach_speed!r}")
         self.approach_speed = approach_speed
+        self._approaching = False  # reset's move to the start is under way (see approach())
         self._clear_estop_at_reset = bool(clear_estop)
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
@@ -389,11 +395,14 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         the last attempt's, is raised. An episode's own steps are never retried.
         """
         for attempt in range(1, APPROACH_ATTEMPTS + 1):
+            self._approaching = True
             try:
                 approach(self, q_target, self.approach_speed or 0.3, settle)
                 return
             except McuStoppedError as exc:
-                if exc.flags & LATCHED_FAULTS & ~Fault.WATCHDOG or attempt == APPROACH_ATTEMPTS:
+                if not _watchdog_only(exc) or attempt == APPROACH_ATTEMPTS:
+                    if self._state != Lifecycle.ERROR:
+                        self._fail(exc)  # as any stop in a step: e-stop, ERROR
                     raise
                 warnings.warn(
                     f"reset: the approach to the start stopped ({exc}); re-enabling and "
@@ -402,8 +411,9 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                     RuntimeWarning,
                     stacklevel=2,
                 )
-                self._state = Lifecycle.INACTIVE
-                self.activate()
+            finally:
+                self._approaching = False
+            self.activate()  # acknowledges the watchdog trip
 
     def step(self, tau: Any) -> None:
         """Refuse a bad command before anything is sent (the contract), and, this being a real
@@ -432,6 +442,12 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                 self._onboard_step(tau)
             else:
                 self._send_torque(tau)
+        except McuStoppedError as exc:
+            if self._approaching and _watchdog_only(exc):
+                self._state = Lifecycle.INACTIVE  # the MCU zeroed the torque: no e-stop needed
+                raise
+            self._fail(exc)
+            raise
         except BaseException as exc:
             self._fail(exc)
             raise
