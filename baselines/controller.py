@@ -83,6 +83,9 @@ class Policy(Predictor, Protocol):
     def reset(self) -> None: ...
 
 
+_LOADED: dict[type, bool] = {}  # law classes whose compiled kernel this process has loaded
+
+
 def u_to_action(
     u: np.ndarray, full_scale_volts: float, full_scale_fraction: float = 1.0
 ) -> np.ndarray:
@@ -176,6 +179,18 @@ class Controller(ABC):
     def reset(self) -> None:
         """Zero all internal state (integrals); the batch size returns to 1."""
         self._state = self._zero_state(1)
+
+    def warm_up(self) -> None:
+        """Load the compiled law now (~10 ms from numba's cache, once per process), not in an
+        episode's first step: on a rig that alone is longer than the MCU's 5 ms watchdog.
+        :func:`baselines.make` calls it; the state is left as it was."""
+        if self._fast is None or _LOADED.get(type(self)):
+            return
+        kept = self._state
+        self._state = self._zero_state(1)
+        self._predict_one(np.zeros(obs_layout.SIZE), None)
+        self._state = kept
+        _LOADED[type(self)] = True
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of the state arrays, each (n, 4), in degrees * seconds."""

@@ -90,7 +90,11 @@ def make(
             raise ValueError(
                 f"gains file {os.fspath(gains)} holds {owner!r} gains, not {REGISTRY.key(name)!r}"
             )
-    return build(dt=dt, description=description, **overrides)
+    policy = build(dt=dt, description=description, **overrides)
+    warm_up = getattr(policy, "warm_up", None)
+    if callable(warm_up):
+        warm_up()  # compiled code loaded before any episode (a rig's watchdog is 5 ms)
+    return policy
 
 
 def make_from_spec(

@@ -610,3 +610,15 @@ def test_the_single_observation_kernel_equals_the_general_path_bit_for_bit(name)
     assert set(sa) == set(sb) and all(np.array_equal(sa[k], sb[k]) for k in sa)
     with pytest.raises(ValueError, match="finite"):
         fast.predict(np.full(obs_layout.SIZE, np.nan, dtype=np.float32))
+
+
+@pytest.mark.parametrize("name", ["pid", "spid", "smc", "ssmc"])
+def test_make_loads_the_compiled_law_and_leaves_the_state_zero(name):
+    """An episode's first step must not load numba code (~10 ms, twice a rig's 5 ms
+    watchdog): make() does it, and the warm-up leaves no trace in the controller's state."""
+    from baselines import controller as controller_mod
+
+    ctrl = baselines.make(name, dt=1e-3)
+    assert controller_mod._LOADED.get(type(ctrl)) is True
+    for value in ctrl.get_state().values():
+        np.testing.assert_array_equal(value, 0.0)
