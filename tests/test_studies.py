@@ -253,3 +253,19 @@ def test_a_known_payload_rides_on_every_scenario_and_every_tuning_episode():
     light = tune.evaluate("ssmc", gains, "circle", "analytic", 1, 0.5)
     heavy = tune.evaluate("ssmc", gains, "circle", "analytic", 1, 0.5, payload=0.3)
     assert heavy["tracking_rmse_deg"] > light["tracking_rmse_deg"]
+
+
+def test_a_grid_result_line_cut_by_a_crash_is_ignored(tmp_path):
+    """The grid's results file (the ground truth of --resume): whole lines are read, a line a
+    SIGKILL cut short is skipped (its trial runs again), a later whole line still counts."""
+    from delta4_env.studies import engine
+
+    path = tmp_path / "grid.results.jsonl"
+    engine._append_result(path, 0, {"x": 1.0})
+    with open(path, "a") as fh:
+        fh.write('{"index": 1, "metrics": {"x"')  # the crash
+    with open(path, "a") as fh:
+        fh.write("\n")
+    engine._append_result(path, 2, {"x": 3.0})
+    assert engine.read_results(path) == {0: {"x": 1.0}, 2: {"x": 3.0}}
+    assert engine.read_results(tmp_path / "absent.jsonl") == {}

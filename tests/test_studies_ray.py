@@ -100,6 +100,10 @@ def test_sigkilled_study_resumes_without_rerunning_or_losing_trials(tmp_path):
     first = [json.loads(x) for x in events.read_text().splitlines()]
     finished = {e["index"] for e in first if e["event"] == "complete"}
     assert 3 <= len(finished) < 9
+    from delta4_env.studies.engine import read_results
+
+    recorded = set(read_results(out / "robustness.results.jsonl"))
+    assert finished <= recorded  # a trial's result is on disk before its "complete" event
     argv = ["robustness", "--samples", "9", "--chunk", "1", "--controllers", "pid,spid"]
     argv += ["--backend", "analytic", "--no-batch", "--duration", "1.0", "--recheck", "0"]
     argv += ["--out", str(out)]
@@ -107,11 +111,9 @@ def test_sigkilled_study_resumes_without_rerunning_or_losing_trials(tmp_path):
     doc = json.loads((out / "robustness.json").read_text())
     assert doc["trials_total"] == 9 and doc["controllers"]["pid"]["episodes"] == 9
     later = [json.loads(x) for x in events.read_text().splitlines()][len(first) :]
-    rerun = {e["index"] for e in later if e["event"] == "start"} & finished
-    # a completion the killed driver logged but never snapshotted may run again: Ray's own
-    # experiment snapshot (every 1 s) is the ground truth; count what was rerun
-    assert len(rerun) <= 1, rerun
-    assert doc["trials_run"] + len(finished - rerun) == 9
+    started = {e["index"] for e in later if e["event"] == "start"}
+    assert started & recorded == set()  # no finished trial runs again
+    assert started == set(range(9)) - recorded and doc["trials_run"] == 9 - len(recorded)
 
 
 def test_tune_writes_gains_toml_that_make_and_load_accept(tmp_path):

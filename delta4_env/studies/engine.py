@@ -225,7 +225,15 @@ def _fmt(seconds: float) -> str:
     )
 
 
-def _callbacks(kind: str, total: int, out: Path, progress: bool, ran: set[int]) -> list[Any]:
+def _callbacks(
+    kind: str,
+    total: int,
+    out: Path,
+    progress: bool,
+    ran: set[int],
+    record: Path | None = None,
+    done_before: int = 0,
+) -> list[Any]:
     from ray.tune import Callback
 
     session = uuid.uuid4().hex[:12]
@@ -255,6 +263,8 @@ def _callbacks(kind: str, total: int, out: Path, progress: bool, ran: set[int]) 
 
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any):
             r = trial.last_result or {}
+            if record is not None:
+                _append_result(record, int(trial.config["index"]), r)
             self._write("complete", trial, node_id=r.get("node_id"), attempt=r.get("attempt"))
             ran.add(int(trial.config.get("index", len(ran))))
             self._progress(trials, trial)
@@ -265,7 +275,9 @@ def _callbacks(kind: str, total: int, out: Path, progress: bool, ran: set[int]) 
 
         def _progress(self, trials: list, current: Any) -> None:
             ended = ("TERMINATED", "ERROR")
-            done = 1 + sum(1 for t in trials if t is not current and t.status in ended)
+            done = (
+                done_before + 1 + sum(1 for t in trials if t is not current and t.status in ended)
+            )
             self.done_here += 1
             elapsed = time.time() - self.t0
             rate = self.done_here / elapsed if elapsed > 0 else 0.0
@@ -332,14 +344,65 @@ def run_grid(
 ) -> GridResult:
     """Run ``trainable({"index": i, "common": common})`` for i in 0..n_jobs-1 as Ray Tune trials
     (Ray must be connected, see :func:`connect`). ``trainable`` must be a module-level function
-    (workers import it by name) returning a dict of metrics."""
+    (workers import it by name) returning a dict of metrics.
+
+    Each finished trial's metrics are appended to ``out/KIND.results.jsonl`` as it completes
+    (one line, flushed and fsynced; a line cut by a crash is ignored). ``resume`` reads that
+    file and runs the missing indices as a new Tune experiment (``KIND-resume-N``), never
+    ``Tuner.restore``: a grid's restored search state can leave Tune waiting for trials it will
+    never create (seen with Ray 2.60 after a SIGKILL), and a trial the killed driver finished
+    is never run again."""
     from ray import tune
 
-    space = {"index": tune.grid_search(list(range(n_jobs))), "common": common}
-    return run_trials(
-        kind, trainable, space, n_jobs, out, workers=workers, cpus_per_trial=cpus_per_trial,
-        resume=resume, progress=progress,
-    )  # fmt: skip
+    out = Path(out).resolve()
+    record = out / f"{kind}{RESULTS_SUFFIX}"
+    done = read_results(record) if resume else {}
+    if not resume:
+        record.unlink(missing_ok=True)
+    todo = [i for i in range(n_jobs) if i not in done]
+    t0 = time.perf_counter()
+    metrics: dict[int, dict[str, Any]] = dict(done)
+    ran: set[int] = set()
+    errors: list[str] = []
+    if todo:
+        sessions = sum(1 for p in out.glob(f"{kind}-resume-*") if p.is_dir())
+        experiment = f"{kind}-resume-{sessions + 1}" if done or resume else kind
+        space = {"index": tune.grid_search(todo), "common": common}
+        run = run_trials(
+            kind, trainable, space, n_jobs, out, workers=workers, cpus_per_trial=cpus_per_trial,
+            progress=progress, experiment=experiment, record=record, done_before=len(done),
+        )  # fmt: skip
+        metrics.update(run.metrics)
+        ran, errors = run.ran_here, run.errors
+    configs = {i: {"index": i} for i in metrics}
+    return GridResult(metrics, n_jobs, time.perf_counter() - t0, errors, ran, configs)
+
+
+RESULTS_SUFFIX = ".results.jsonl"
+
+
+def _append_result(path: Path, index: int, metrics: dict[str, Any]) -> None:
+    """One finished trial's line of ``path`` (whole or absent after a crash: a cut line is
+    ignored by :func:`read_results`)."""
+    line = json.dumps({"index": index, "metrics": metrics}, default=str) + "\n"
+    with open(path, "a") as fh:
+        fh.write(line)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def read_results(path: Path) -> dict[int, dict[str, Any]]:
+    """Index -> metrics of the finished trials recorded in ``path`` (none if it is absent)."""
+    done: dict[int, dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+            done[int(row["index"])] = dict(row["metrics"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue  # the line a crash cut short
+    return done
 
 
 def run_trials(
@@ -357,13 +420,17 @@ def run_trials(
     metric: str | None = None,
     mode: str | None = None,
     num_samples: int = 1,
+    experiment: str | None = None,
+    record: Path | None = None,
+    done_before: int = 0,
 ) -> GridResult:
     """The Tuner behind :func:`run_grid` and the gain search (``search_alg``, ``num_samples``
     trials). Metrics are keyed by the config's ``index`` (a grid) or by trial order."""
     from ray import tune
 
     out = Path(out).resolve()
-    path = out / kind
+    name = experiment or kind
+    path = out / name
     t0 = time.perf_counter()
     resources = tune.with_resources(trainable, {"cpu": cpus_per_trial})
     ran: set[int] = set()
@@ -377,7 +444,9 @@ def run_trials(
         except Exception as exc:
             raise StudyError(f"--resume: cannot restore {path}: {exc}") from None
         # callbacks are restored with the run config: re-create them for this session
-        tuner._local_tuner.get_run_config().callbacks = _callbacks(kind, total, out, progress, ran)
+        tuner._local_tuner.get_run_config().callbacks = _callbacks(
+            kind, total, out, progress, ran, record, done_before
+        )
     else:
         tuner = tune.Tuner(
             resources,
@@ -393,10 +462,10 @@ def run_trials(
                 trial_dirname_creator=_trial_name,
             ),
             run_config=tune.RunConfig(
-                name=kind,
+                name=name,
                 storage_path=str(out),
                 verbose=0,
-                callbacks=_callbacks(kind, total, out, progress, ran),
+                callbacks=_callbacks(kind, total, out, progress, ran, record, done_before),
                 failure_config=tune.FailureConfig(max_failures=0),
                 log_to_file=False,
             ),
