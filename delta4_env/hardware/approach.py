@@ -17,6 +17,18 @@ class _Steppable(Protocol):
     def step(self, tau: np.ndarray) -> None: ...
 
 
+def warm_up() -> None:
+    """Load the move's compiled code (the joint PD, the safety layer's limits) now. From a cold
+    numba cache that takes ~0.3 s, and between ENABLE and the first TORQUE the drives output
+    zero torque with the brakes released: compiled then, the arms would fall (measured: a joint
+    at the firmware's hard limit 0.9 s into the first reset of a fresh clone)."""
+    from delta4_env._kernels import warm_up as warm_kernels
+
+    warm_kernels()
+    zero = np.zeros(4)
+    JointPD(dt=1e-3, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01).torque(zero, zero, zero, zero)
+
+
 def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: float = 0.5) -> None:
     """Move the joints to ``q_target`` under closed-loop joint PID at ``speed`` rad/s.
 

@@ -37,6 +37,7 @@ from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.description import RobotDescription
 from delta4_env.errors import BackendError
 from delta4_env.hardware.approach import approach, approach_reference
+from delta4_env.hardware.approach import warm_up as warm_up_approach
 from delta4_env.hardware.channel import McuChannel, McuInfo, McuView, reply_name
 from delta4_env.hardware.diagnostics import LinkReporting, StepMonitor, stop_cause
 from delta4_env.hardware.link import LinkError
@@ -126,6 +127,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             raise ValueError(f"approach_speed must be > 0 rad/s or None, got {approach_speed!r}")
         self.approach_speed = approach_speed
         self._approaching = False  # reset's move to the start is under way (see approach())
+        warm_up_approach()  # compiled code loaded before any ENABLE, not after it
         self._clear_estop_at_reset = bool(clear_estop)
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
