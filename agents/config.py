@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from delta4_env.checks import check_int, check_number
+from delta4_env.checks import check_int, check_number, read_text
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
@@ -194,14 +194,7 @@ class TrainConfig:
     def from_file(cls, path: str | Path) -> TrainConfig:
         """A run's ``config.json``; every problem one ConfigError naming the file (and field)."""
         path = Path(path)
-        try:
-            text = path.read_bytes().decode("utf-8")
-        except FileNotFoundError:
-            raise ConfigError(f"{path} not found") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{path} is not UTF-8 text (not a delta4 train config)") from None
-        except OSError as exc:
-            raise ConfigError(f"cannot read {path}: {exc.strerror or exc}") from None
+        text = read_text(path, "train config", ConfigError)
         try:
             doc = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -278,16 +271,7 @@ def load_hyperparameters(algo: str, path: str | Path | None = None) -> dict[str,
     if algo not in ALGOS:
         raise ConfigError(f"unknown algorithm {algo!r}: choose one of {', '.join(ALGOS)}")
     file = Path(path) if path is not None else hyperparameter_path(algo)
-    try:
-        text = file.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"hyperparameter file {file} not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"hyperparameter file {file} is a directory") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"hyperparameter file {file} is not UTF-8 text") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read hyperparameter file {file}: {exc.strerror}") from None
+    text = read_text(file, "hyperparameter file", ConfigError)
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:

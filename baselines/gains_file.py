@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from baselines.gains import SECTIONS, GainsError, _Gains, from_mapping
+from delta4_env.checks import read_text
 
 TOP_KEYS = ("controller", "gains", "meta")
 
@@ -33,13 +34,7 @@ TOP_KEYS = ("controller", "gains", "meta")
 def load_gains(path: str | Path) -> tuple[str, _Gains]:
     """(controller name, gains object) from a gains file; GainsError naming file and field."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise GainsError(f"cannot read gains file {path}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise GainsError(f"gains file {path} is not UTF-8 text") from None
-    return parse_gains(text, str(path))
+    return parse_gains(read_text(path, "gains file", GainsError), str(path))
 
 
 def parse_gains(text: str, source: str = "gains.toml") -> tuple[str, _Gains]:

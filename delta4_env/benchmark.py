@@ -95,10 +95,7 @@ def plan(
     if payload:
         from delta4_env import disturbances as dist_mod
 
-        heavy = dataclasses.replace(
-            dist_mod.preset(disturbance),
-            payload_mass=dist_mod.preset(disturbance).payload_mass + payload,
-        )
+        heavy = dist_mod.preset(disturbance).with_payload(payload)
         tasks += [
             Task(
                 f"payload +{payload:g} kg",

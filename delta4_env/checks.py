@@ -8,6 +8,7 @@ exception class (a ``ValueError`` subclass, e.g. ``ConfigError``).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 
@@ -58,3 +59,19 @@ def check_number(
     if not ok:
         raise error(f"{name} must be {what}, got {value!r}")
     return float(value)
+
+
+def read_text(path: Any, what: str, error: type[Exception] = ValueError) -> str:
+    """The UTF-8 text of the file ``path``; every failure one ``error`` naming ``what`` and the
+    path (not found, a directory, unreadable, not UTF-8)."""
+    p = Path(path)
+    try:
+        return p.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise error(f"{what} {p} not found") from None
+    except IsADirectoryError:
+        raise error(f"{what} {p} is a directory") from None
+    except UnicodeDecodeError:
+        raise error(f"{what} {p} is not UTF-8 text") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {p} ({exc.strerror or exc})") from None

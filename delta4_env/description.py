@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env.checks import read_text
 from delta4_env.errors import DescriptionError
 
 DEFAULT_DESCRIPTION = "robot.toml"
@@ -244,19 +245,12 @@ _FIELDS: dict[str, tuple[str, str, Any]] = {
 
 def load(path: str | Path | None = None) -> RobotDescription:
     """Load a description; ``None`` loads the one shipped with the package."""
-    try:
-        if path is None:
-            text = resources.files("delta4_env.data").joinpath(DEFAULT_DESCRIPTION).read_text()
-            source = DEFAULT_DESCRIPTION
-        else:
-            source = str(path)
-            text = Path(path).read_text()
-    except IsADirectoryError:
-        raise DescriptionError(f"robot description {path} is a directory, not a file") from None
-    except OSError as exc:
-        raise DescriptionError(f"cannot read robot description {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise DescriptionError(f"robot description {path} is not UTF-8 text") from None
+    if path is None:
+        text = resources.files("delta4_env.data").joinpath(DEFAULT_DESCRIPTION).read_text()
+        source = DEFAULT_DESCRIPTION
+    else:
+        source = str(path)
+        text = read_text(path, "robot description", DescriptionError)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

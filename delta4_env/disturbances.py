@@ -98,6 +98,10 @@ class Disturbances:
             or self.loop_delay > 0
         )
 
+    def with_payload(self, kg: float) -> Disturbances:
+        """The same set with ``kg`` more at the platform centre (a known tool)."""
+        return dataclasses.replace(self, payload_mass=self.payload_mass + float(kg))
+
     def with_fault(self, fault: ActuatorFault | str | None) -> Disturbances:
         if isinstance(fault, str):
             fault = parse_fault(fault)

@@ -123,9 +123,7 @@ class Delta4Env(CopyByReplay, gym.Env):
         if not (isinstance(extra, int | float) and math.isfinite(extra) and 0 <= extra <= 5):
             raise ValueError(f"payload must be a mass in kg within 0..5, got {extra!r}")
         if extra:
-            self.disturbances = dataclasses.replace(
-                self.disturbances, payload_mass=self.disturbances.payload_mass + float(extra)
-            )
+            self.disturbances = self.disturbances.with_payload(extra)
         self.plant = dist_mod.make_plant(self.description, self.disturbances)
         self.safety = SafetyLimits.from_description(self.description)
         self.max_closure_error = float(max_closure_error)

@@ -36,13 +36,9 @@ from delta4_env.errors import BackendError
 from delta4_env.hardware.host import SerialBackend
 
 
-def start_emulator(args: argparse.Namespace) -> tuple[subprocess.Popen, str]:
-    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", "--backend", args.plant]
-    cmd += ["--corrupt-frames", str(args.corrupt_frames), "--latency-ms", str(args.latency_ms)]
-    n = 1000 if args.tolerant else args.watchdog_periods
-    cmd += ["--watchdog-periods", str(n)]
-    if args.busy_poll:
-        cmd.append("--busy-poll")
+def spawn_hil(options: list[str]) -> tuple[subprocess.Popen, str]:
+    """``delta4 hil OPTIONS`` in a subprocess; (the process, its device path)."""
+    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", *options]
     proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
@@ -55,6 +51,16 @@ def start_emulator(args: argparse.Namespace) -> tuple[subprocess.Popen, str]:
         proc.kill()
         raise SystemExit(f"hil_timing: the emulator did not start (got {line!r})")
     return proc, line.split(": ", 1)[1].strip()
+
+
+def start_emulator(args: argparse.Namespace) -> tuple[subprocess.Popen, str]:
+    options = ["--backend", args.plant]
+    options += ["--corrupt-frames", str(args.corrupt_frames), "--latency-ms", str(args.latency_ms)]
+    n = 1000 if args.tolerant else args.watchdog_periods
+    options += ["--watchdog-periods", str(n)]
+    if args.busy_poll:
+        options.append("--busy-poll")
+    return spawn_hil(options)
 
 
 class StallAt:
@@ -98,21 +104,10 @@ def run_episodes(args: argparse.Namespace) -> dict:
     from delta4_env.env import Delta4TrackEnv
     from delta4_env.evaluation import core, run_episode
 
-    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", "--mcu", args.mcu]
-    cmd += ["--backend", args.plant, "--disturbance", "paper-rig"]
-    cmd += ["--watchdog-periods", str(args.watchdog_periods)]
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    line = proc.stdout.readline()
-    if not line.startswith("device: "):
-        proc.kill()
-        raise SystemExit(f"hil_timing: the emulator did not start (got {line!r})")
-    port = line.split(": ", 1)[1].strip()
+    proc, port = spawn_hil(
+        ["--mcu", args.mcu, "--backend", args.plant, "--disturbance", "paper-rig",
+         "--watchdog-periods", str(args.watchdog_periods)]
+    )  # fmt: skip
     episodes = []
     env = Delta4TrackEnv(backend=f"serial:{port}", disturbance="paper-rig", duration=args.duration)
     try:

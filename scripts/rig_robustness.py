@@ -8,7 +8,6 @@ steps with a joint at the 8 V full scale.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 
 import numpy as np
@@ -25,7 +24,7 @@ def conditions(base: disturbances.Disturbances) -> dict[str, disturbances.Distur
     return {
         "clean": base,
         "fault 3:0.5@2": base.with_fault("3:0.5@2"),
-        "payload +0.1 kg": dataclasses.replace(base, payload_mass=base.payload_mass + 0.1),
+        "payload +0.1 kg": base.with_payload(0.1),
     }
 
 

@@ -14,22 +14,8 @@ import time
 
 import numpy as np
 
-from delta4_env import disturbances
 from delta4_env.rig import calibrate as cal
 from delta4_env.rig import targets as tg
-
-
-class _Preset:
-    """A disturbance preset in the shape of a rig (the description's own mapping)."""
-
-    def __init__(self, dist: disturbances.Disturbances) -> None:
-        self.dist = dist
-
-    def description(self, base):
-        return base
-
-    def disturbances(self, base):
-        return self.dist
 
 
 def _line(label: str, ratios: list[float]) -> str:
@@ -48,7 +34,7 @@ def main() -> None:
     ap.add_argument("--backend", default="pybullet")
     ap.add_argument("--seeds", type=int, default=5)
     args = ap.parse_args()
-    rig = _Preset(disturbances.preset(args.preset))
+    rig = cal.PresetRig(args.preset)
     t0 = time.perf_counter()
     sim = cal.simulate(rig, tg.PAPER_CONTROLLERS, list(range(args.seeds)), args.backend)
     rows = {

@@ -15,7 +15,7 @@ from typing import Any
 
 from delta4_env import disturbances as dist_mod
 from delta4_env.backends import DEFAULT_BACKEND
-from delta4_env.checks import check_int, check_number
+from delta4_env.checks import check_int, check_number, read_text
 
 
 def controller_names() -> tuple[str, ...]:
@@ -171,18 +171,8 @@ def check_out_dir(path: Any, option: str = "--out") -> Path:
 
 def check_text_file(path: Any, option: str, what: str = "file") -> Path:
     """An existing, readable UTF-8 text file (a gains or description file), else ValueError."""
-    p = Path(path)
-    try:
-        p.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ValueError(f"{option} {p}: {what} not found") from None
-    except IsADirectoryError:
-        raise ValueError(f"{option} {p}: is a directory, not a {what}") from None
-    except OSError as exc:
-        raise ValueError(f"{option} {p}: cannot read the {what} ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{option} {p}: the {what} is not UTF-8 text") from None
-    return p
+    read_text(path, f"{option}: {what}")
+    return Path(path)
 
 
 def check_backend(spec: Any, option: str = "--backend") -> str:

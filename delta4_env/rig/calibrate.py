@@ -216,12 +216,28 @@ class _Case:
         return {"scenario": self.tag}
 
 
+class PresetRig:
+    """A disturbance preset (or set) in the shape :func:`simulate` takes: the description's own
+    mapping, the preset's disturbances (e.g. to score ``paper-rig`` against the paper)."""
+
+    def __init__(self, preset: Any) -> None:
+        from delta4_env.disturbances import preset as resolve
+
+        self.dist = resolve(preset)
+
+    def description(self, base: RobotDescription) -> RobotDescription:
+        return base
+
+    def disturbances(self, base: RobotDescription) -> Any:
+        return self.dist
+
+
 def conditions(rig: Any, base: RobotDescription, payload: float | None) -> tuple[Any, Any]:
     """(description, disturbances) the env runs the rig with; a known payload on top."""
     desc = rig.description(base)
     dist = rig.disturbances(base)
     if payload:
-        dist = dataclasses.replace(dist, payload_mass=dist.payload_mass + payload)
+        dist = dist.with_payload(payload)
     return desc, dist
 
 

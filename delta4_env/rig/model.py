@@ -20,6 +20,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from delta4_env.checks import read_text
 from delta4_env.description import RobotDescription
 from delta4_env.disturbances import Disturbances
 from delta4_env.errors import Delta4Error
@@ -139,10 +140,9 @@ class RigModel:
     @classmethod
     def from_toml(cls, path: str | Path) -> RigModel:
         """A rig from a preset file (its ``[rig]`` table); errors name the file and the field."""
+        text = read_text(path, "rig file", RigError)
         try:
-            doc = tomllib.loads(Path(path).read_text())
-        except OSError as exc:
-            raise RigError(f"cannot read rig file {path}: {exc.strerror or exc}") from None
+            doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise RigError(f"malformed rig file {path}: {exc}") from None
         table = doc.get("rig")

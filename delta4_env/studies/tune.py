@@ -116,15 +116,11 @@ def evaluate(
 ) -> dict[str, Any]:
     """Mean tracking and sync RMSE (deg) over episodes seeded 0..seeds-1, paper-rig preset
     (with ``payload`` kg more at the platform centre)."""
-    from delta4_env.disturbances import PAPER_RIG
     from delta4_env.env import Delta4TrackEnv
 
-    dist = PAPER_RIG
-    if payload:
-        dist = dataclasses.replace(PAPER_RIG, payload_mass=PAPER_RIG.payload_mass + payload)
     env = Delta4TrackEnv(
         trajectory=trajectory, duration=duration, backend=backend, description=description,
-        disturbance=dist,
+        payload=payload,
     )  # fmt: skip
     try:
         runs = []
