@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from agents import features as feat
-from agents.mixing import mix, residual_offset
 from agents.residual_wrapper import check_alpha, check_rate_divider
+from delta4_env.control.mixing import mix, residual_offset
 from delta4_env.description import RobotDescription
 from delta4_env.errors import Delta4Error
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from agents import features as feat
 from agents.config import DEFAULT_ALPHA
-from agents.mixing import mix, residual_offset
+from delta4_env.control.mixing import mix, residual_offset
 from delta4_env.evaluation import core
 
 

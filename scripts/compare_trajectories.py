@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from delta4_env import benchmark as bench
+from delta4_env.app import benchmark as bench
 from delta4_env.cli.benchmark import EXTRA_ROWS
 from delta4_env.cli.common import controller_names
 from delta4_env.trajectories import BUILTINS

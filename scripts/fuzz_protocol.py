@@ -4,7 +4,7 @@
 Builds a stream of at least ``--bytes`` bytes from random valid frames (every message type,
 random field values), random garbage (some of it seeded with SYNC bytes and plausible headers),
 corrupted copies of valid frames (random byte changes, bit flips) and truncated frames; feeds it
-to :class:`delta4_env.hardware.protocol.Parser` in random chunk sizes, then checks:
+to :class:`delta4_env.backends.serial.protocol.Parser` in random chunk sizes, then checks:
 
 - crashes: exceptions raised by the parser or the decoder (must be 0);
 - accepted_corrupt: accepted frames not byte-identical to a frame some sender encoded (must be 0);
@@ -33,7 +33,7 @@ import struct
 import sys
 import time
 
-from delta4_env.hardware import protocol as proto
+from delta4_env.backends.serial import protocol as proto
 
 
 def random_message(rng: random.Random, seq: int, types: list[int] | None = None) -> bytes:
@@ -178,8 +178,8 @@ def run(total: int, seed: int) -> dict[str, object]:
 def run_mcu(kind: str, total: int, seed: int) -> dict[str, object]:
     """The stream through an MCU's receiver (python, c or thumb); see the module doc."""
     from delta4_env import description
-    from delta4_env.hardware.mcu import McuConfig
-    from delta4_env.hardware.mcu_select import make_mcu
+    from delta4_env.app.emulation.mcu import McuConfig
+    from delta4_env.app.emulation.mcu_select import make_mcu
 
     rng = random.Random(seed)
     host_types = [int(t) for t in proto.LAYOUT if t < 0x80]

@@ -32,8 +32,8 @@ import time
 import numpy as np
 
 from delta4_env import description
+from delta4_env.backends.serial.backend import SerialBackend
 from delta4_env.errors import BackendError
-from delta4_env.hardware.host import SerialBackend
 
 
 def spawn_hil(options: list[str]) -> tuple[subprocess.Popen, str]:
@@ -114,7 +114,7 @@ def run_episodes(args: argparse.Namespace) -> dict:
         base = core(env)
         policy = baselines.make(args.controller, dt=base.dt, description=base.description)
         if args.on_mcu:
-            from delta4_env.hardware.onboard import on_mcu_policy
+            from delta4_env.backends.serial.onboard import on_mcu_policy
 
             policy = on_mcu_policy(policy, env.backend)
             env.backend.set_onboard_law(policy.law_params, lead=args.lead)

@@ -17,7 +17,7 @@ import numpy as np
 
 import baselines
 import delta4_env  # noqa: F401  (registers the ids)
-from delta4_env.figures import styles
+from delta4_env.app.figures import styles
 
 
 def episode(controller: str, seed: int) -> dict[str, np.ndarray]:

@@ -13,8 +13,8 @@ import sys
 import numpy as np
 
 from delta4_env import disturbances
+from delta4_env.app.episodes import single as episodes
 from delta4_env.env import Delta4TrackEnv
-from delta4_env.studies import episodes
 
 CONTROLLERS = ("pid", "spid", "smc", "ssmc")
 SEEDS = (0, 1, 2)

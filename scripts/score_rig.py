@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from delta4_env.rig import calibrate as cal
-from delta4_env.rig import targets as tg
+from delta4_env.app.calibration import objective as cal
+from delta4_env.app.calibration import targets as tg
 
 
 def _line(label: str, ratios: list[float]) -> str:

@@ -48,8 +48,8 @@ def _preload() -> None:
         import ray.tune  # noqa: F401
         from ray.tune.search.optuna import OptunaSearch  # noqa: F401
 
-        import delta4_env.studies.robustness
-        import delta4_env.studies.tune  # noqa: F401
+        import delta4_env.app.studies.robustness
+        import delta4_env.app.studies.tune  # noqa: F401
     except ImportError:  # the studies extra is not installed
         pass
 

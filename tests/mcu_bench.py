@@ -7,9 +7,9 @@ import math
 import pytest
 
 from delta4_env import description
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware.mcu import McuConfig
-from delta4_env.hardware.mcu_select import MCU_KINDS, make_mcu
+from delta4_env.app.emulation.mcu import McuConfig
+from delta4_env.app.emulation.mcu_select import MCU_KINDS, make_mcu
+from delta4_env.backends.serial import protocol as proto
 
 DT = 1e-3
 DESC = description.load()

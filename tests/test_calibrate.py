@@ -1,4 +1,4 @@
-"""The rig calibration (delta4_env/rig/calibrate.py, delta4_env/studies/calibrate.py): the
+"""The rig calibration (delta4_env/app/calibration/): the
 fit/held-out split is structural, the objective, the space, identifiability, the CLI."""
 
 from __future__ import annotations
@@ -10,12 +10,12 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
-import baselines.paper
+import delta4_env.paper
+from delta4_env.app.calibration import objective as cal
+from delta4_env.app.calibration import targets as tg
 from delta4_env.rig import GROUPS, PARAMETERS, RigModel
-from delta4_env.rig import calibrate as cal
-from delta4_env.rig import targets as tg
 
-PAPER = baselines.paper.tables()
+PAPER = delta4_env.paper.tables()
 HELD = ("SPID", "SSMC")
 
 
@@ -38,7 +38,7 @@ class _Guarded(Mapping):
 
 
 def _stored(**kw):
-    from delta4_env.studies.calibrate import CalibrateConfig
+    from delta4_env.app.calibration.study import CalibrateConfig
 
     cfg = CalibrateConfig(fit=["pid", "smc"], trials=2, duration=0.05, recheck_seeds=1, seeds=1)
     for k, v in kw.items():
@@ -60,9 +60,9 @@ def test_fitted_rows_are_the_paper_rows_of_the_fitted_controllers_only():
 def test_the_search_configuration_holds_no_held_out_row(monkeypatch):
     """What every search trial receives: no held-out name, no held-out number; building it
     with held-out rows that raise on access works."""
-    from delta4_env.studies import calibrate as study
+    from delta4_env.app.calibration import study as study
 
-    monkeypatch.setattr(baselines.paper, "tables", lambda: _Guarded(PAPER))
+    monkeypatch.setattr(delta4_env.paper, "tables", lambda: _Guarded(PAPER))
     common = study.search_common(_stored())
     text = json.dumps(common).lower()
     assert "spid" not in text and "ssmc" not in text
@@ -78,15 +78,15 @@ def test_the_search_configuration_holds_no_held_out_row(monkeypatch):
 def test_a_search_trial_never_reads_the_held_out_rows(monkeypatch):
     """A search trial's result is the same with the real tables and with tables whose
     held-out rows raise on access (and would be other numbers if read)."""
-    from delta4_env.studies import calibrate as study
-    from delta4_env.studies import engine
+    from delta4_env.app.calibration import study as study
+    from delta4_env.app.studies import engine
 
     monkeypatch.setattr(engine, "trial_context", dict)
     space = cal.search_space("rated")
     common = study.search_common(_stored())
     point = {**cal.nominal_point(space), "ripple_amplitude_2": 0.05, "coulomb_3": 0.12}
     first = study.search_trial({**point, "common": common})
-    monkeypatch.setattr(baselines.paper, "tables", lambda: _Guarded(PAPER))
+    monkeypatch.setattr(delta4_env.paper, "tables", lambda: _Guarded(PAPER))
     second = study.search_trial({**point, "common": study.search_common(_stored())})
     for key in ("objective", "log_ratios", "saturated_fraction", "failed"):
         assert first[key] == second[key], key
@@ -174,7 +174,7 @@ def test_the_saturation_constraint_is_a_penalty_above_its_limit():
 
 
 def test_convergence_reports_whether_the_search_settled():
-    from delta4_env.studies.calibrate import convergence
+    from delta4_env.app.calibration.study import convergence
 
     c = convergence([5.0, 3.0, 2.0, 1.0] + [1.0] * 12)
     assert c["settled"] and c["best_trial"] == 3 and c["after_100pct"] == 1.0

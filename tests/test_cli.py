@@ -173,7 +173,7 @@ def test_perf_json_has_the_contract_keys():
 
 
 def test_every_controller_in_a_figure_has_its_own_colour_and_line_style():
-    from delta4_env.figures import styles
+    from delta4_env.app.figures import styles
 
     labels = ["PID", "SPID", "SMC", "SSMC", "SSMC+RL", "CTC", "Gravity PD", "A", "B", "C", "D"]
     got = styles(labels)

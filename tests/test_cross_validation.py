@@ -28,7 +28,7 @@ from delta4_env.backends import analytic as an
 from delta4_env.backends import make_backend
 from delta4_env.backends.base import PlantConfig
 
-pytest.importorskip("delta4_env.backends.pybullet_backend")
+pytest.importorskip("delta4_env.backends.pybullet.backend")
 pytest.importorskip("mujoco")
 
 DESC = description.load()

@@ -15,10 +15,10 @@ import pytest
 from mcu_bench import KINDS, have_firmware_tools
 
 from delta4_env import description
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware.emulator import Emulator
-from delta4_env.hardware.faults import FaultConfig, FaultInjector
-from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
+from delta4_env.app.emulation.emulator import Emulator
+from delta4_env.app.emulation.faults import FaultConfig, FaultInjector
+from delta4_env.app.emulation.toy_plant import DoubleIntegratorBackend
+from delta4_env.backends.serial import protocol as proto
 
 DT = 1e-3
 DESC = description.load()

@@ -15,7 +15,7 @@ import pytest
 from mcu_bench import have_firmware_tools
 
 from delta4_env import description
-from delta4_env.hardware import protocol as proto
+from delta4_env.backends.serial import protocol as proto
 
 pytestmark = pytest.mark.skipif(
     have_firmware_tools() is not None, reason=str(have_firmware_tools())
@@ -56,7 +56,7 @@ def test_c_constants_match_the_python_reference() -> None:
 
 def test_build_command_prints_flash_and_ram() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "delta4_env.hardware.firmware_build", "--json"],
+        [sys.executable, "-m", "delta4_env.app.emulation.firmware_build", "--json"],
         capture_output=True,
         text=True,
         check=True,
@@ -73,7 +73,7 @@ def test_build_command_prints_flash_and_ram() -> None:
 
 
 def test_build_is_cached_by_source_hash() -> None:
-    from delta4_env.hardware import firmware_build as fb
+    from delta4_env.app.emulation import firmware_build as fb
 
     first = fb.host_library()
     mtime = first.stat().st_mtime_ns
@@ -82,8 +82,8 @@ def test_build_is_cached_by_source_hash() -> None:
 
 def test_thumb_image_uses_the_fpu() -> None:
     """-mcpu=cortex_m4+vfp4d16sp: single-precision VFP instructions, no soft-float calls."""
-    from delta4_env.hardware import firmware_build as fb
-    from delta4_env.hardware.elf import read_elf
+    from delta4_env.app.emulation import firmware_build as fb
+    from delta4_env.app.emulation.elf import read_elf
 
     for path in (fb.thumb_image(), fb.stm32_image()):
         elf = read_elf(path)
@@ -100,7 +100,7 @@ def test_thumb_image_uses_the_fpu() -> None:
 
 
 def test_stm32_constants_come_from_the_description() -> None:
-    from delta4_env.hardware.mailbox import config_header
+    from delta4_env.app.emulation.mailbox import config_header
 
     text = config_header()
     desc = description.load()
@@ -111,7 +111,7 @@ def test_stm32_constants_come_from_the_description() -> None:
 
 
 def test_count_thumb() -> None:
-    from delta4_env.hardware.thumb import count_thumb
+    from delta4_env.app.emulation.thumb import count_thumb
 
     # movs r0, #1 (16-bit); bl (32-bit); vadd.f32 (32-bit); bx lr (16-bit)
     code = bytes.fromhex("012000f000f830ee010a7047")
@@ -120,9 +120,9 @@ def test_count_thumb() -> None:
 
 def test_thumb_tick_instructions_within_the_f407_budget() -> None:
     """The worst 1 kHz tick of a rough session, Thumb instructions, against 168,000 cycles."""
-    from delta4_env.hardware.mcu import McuConfig
-    from delta4_env.hardware.replay import session
-    from delta4_env.hardware.thumb import F407_CYCLES_PER_MS, ThumbMcu
+    from delta4_env.app.emulation.mcu import McuConfig
+    from delta4_env.app.emulation.replay import session
+    from delta4_env.app.emulation.thumb import F407_CYCLES_PER_MS, ThumbMcu
 
     cfg = McuConfig.from_description(description.load(), timer_counts_per_rev=16000)
     events, _ = session(cfg, 2000, seed=3)
@@ -145,11 +145,11 @@ def test_thumb_tick_instructions_with_ssmc_on_board() -> None:
     F407's 168,000 cycles per 1 ms tick."""
     import baselines
     from delta4_env import trajectories
-    from delta4_env.hardware.mcu import McuConfig
-    from delta4_env.hardware.mcu_law import law_params_from_controller
-    from delta4_env.hardware.protocol import MsgType as M
-    from delta4_env.hardware.protocol import encode, host_parser
-    from delta4_env.hardware.thumb import F407_CYCLES_PER_MS, ThumbMcu
+    from delta4_env.app.emulation.mcu import McuConfig
+    from delta4_env.app.emulation.thumb import F407_CYCLES_PER_MS, ThumbMcu
+    from delta4_env.backends.serial.law import law_params_from_controller
+    from delta4_env.backends.serial.protocol import MsgType as M
+    from delta4_env.backends.serial.protocol import encode, host_parser
 
     desc = description.load()
     cfg = McuConfig.from_description(desc, timer_counts_per_rev=16000)

@@ -1,5 +1,5 @@
 """The three MCUs (and the C core under ASan + UBSan) fed one rough 10,000-frame stream: their
-outputs byte for byte identical (delta4_env/hardware/replay.py)."""
+outputs byte for byte identical (delta4_env/app/emulation/replay.py)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import pytest
 from mcu_bench import have_firmware_tools
 
 from delta4_env import description
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware import replay
-from delta4_env.hardware.firmware_build import asan_runtime
-from delta4_env.hardware.mcu import Mcu, McuConfig
-from delta4_env.hardware.mcu_select import MCU_KINDS, make_mcu
+from delta4_env.app.emulation import replay
+from delta4_env.app.emulation.firmware_build import asan_runtime
+from delta4_env.app.emulation.mcu import Mcu, McuConfig
+from delta4_env.app.emulation.mcu_select import MCU_KINDS, make_mcu
+from delta4_env.backends.serial import protocol as proto
 
 pytestmark = pytest.mark.skipif(
     have_firmware_tools() is not None, reason=str(have_firmware_tools())

@@ -12,8 +12,8 @@ from mcu_bench import DESC, DT, KINDS, Bench, M, R, S, have_firmware_tools
 
 import baselines
 from delta4_env import trajectories
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware.mcu_law import law_params_from_controller
+from delta4_env.backends.serial import protocol as proto
+from delta4_env.backends.serial.law import law_params_from_controller
 
 pytestmark = pytest.mark.skipif(
     have_firmware_tools() is not None, reason=str(have_firmware_tools())

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mcu_bench import DESC, DT, KINDS, Bench, M, R, S, have_firmware_tools, limit_q
 
-from delta4_env.hardware import protocol as proto
+from delta4_env.backends.serial import protocol as proto
 
 pytestmark = pytest.mark.skipif(
     have_firmware_tools() is not None, reason=str(have_firmware_tools())
@@ -403,7 +403,7 @@ def test_plant_fault(bench: Bench) -> None:
 
 
 def test_refused_configuration(bench: Bench) -> None:
-    from delta4_env.hardware.mcu import McuConfig
+    from delta4_env.app.emulation.mcu import McuConfig
 
     with pytest.raises(ValueError, match="watchdog_periods"):
         McuConfig(watchdog_periods=0)

@@ -14,14 +14,14 @@ import pytest
 from mcu_bench import KINDS, have_firmware_tools
 
 from delta4_env import description
+from delta4_env.app.emulation.emulator import Emulator
+from delta4_env.app.emulation.faults import FaultConfig
+from delta4_env.app.emulation.mcu import McuConfig
+from delta4_env.app.emulation.toy_plant import DoubleIntegratorBackend
 from delta4_env.backends.base import PlantConfig
+from delta4_env.backends.serial import protocol as proto
+from delta4_env.backends.serial.backend import Lifecycle, SerialBackend
 from delta4_env.errors import BackendError
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware.emulator import Emulator
-from delta4_env.hardware.faults import FaultConfig
-from delta4_env.hardware.host import Lifecycle, SerialBackend
-from delta4_env.hardware.mcu import McuConfig
-from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
 from delta4_env.safety import FLAG_TORQUE
 
 DT = 1e-3
@@ -439,7 +439,7 @@ def test_factory_builds_the_serial_backend(rig: Rig) -> None:
 
 
 def test_with_pybullet_plant() -> None:
-    pb = pytest.importorskip("delta4_env.backends.pybullet_backend")
+    pb = pytest.importorskip("delta4_env.backends.pybullet.backend")
     plant = pb.PyBulletBackend(PlantConfig(description=DESC), DT)
     emu = Emulator(plant, DESC, watchdog_periods=TOLERANT)
     emu.start()
@@ -524,7 +524,7 @@ def test_cli_hil_killed_is_a_dead_link() -> None:
 
 # ---- link diagnostics and stop causes (issue 14) ---------------------------------------------
 def test_stop_cause_host_stall(strict_rig: Rig) -> None:
-    from delta4_env.hardware.host import McuStoppedError
+    from delta4_env.backends.serial.backend import McuStoppedError
 
     host = strict_rig.connect()
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
@@ -540,7 +540,7 @@ def test_stop_cause_host_stall(strict_rig: Rig) -> None:
 
 def test_stop_cause_corrupted_link() -> None:
     """Commands lost on the link, not a host stall: the message says so, with the counts."""
-    from delta4_env.hardware.host import McuStoppedError
+    from delta4_env.backends.serial.backend import McuStoppedError
 
     r = Rig(watchdog_periods=5, faults=FaultConfig(corrupt_frames=0.45, seed=2))
     try:
@@ -662,7 +662,7 @@ def _ramp_reference(q0: np.ndarray, n: int = 1500):
 
 def _onboard_host(rig: Rig, law: str = "pid") -> SerialBackend:
     import baselines
-    from delta4_env.hardware.mcu_law import law_params_from_controller
+    from delta4_env.backends.serial.law import law_params_from_controller
 
     host = rig.connect(reset_tolerance=0.01)
     host.set_onboard_law(law_params_from_controller(baselines.make(law, dt=DT)))
@@ -689,7 +689,7 @@ def test_onboard_law_tracks_and_survives_a_host_stall(rig: Rig) -> None:
 
 def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
     """A host stall far beyond the lead: hold, ramp, BUFFER_UNDERRUN; zero torque at the end."""
-    from delta4_env.hardware.host import McuStoppedError
+    from delta4_env.backends.serial.backend import McuStoppedError
 
     host = _onboard_host(rig)
     ref = _ramp_reference(rig.plant.joint_state()[0])
@@ -712,8 +712,8 @@ def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
 
 def test_on_mcu_needs_the_serial_backend_and_a_paper_law() -> None:
     import baselines
-    from delta4_env.hardware.mcu_law import law_params_from_controller
-    from delta4_env.hardware.onboard import on_mcu_policy
+    from delta4_env.backends.serial.law import law_params_from_controller
+    from delta4_env.backends.serial.onboard import on_mcu_policy
 
     with pytest.raises(ValueError, match="serial"):
         on_mcu_policy(baselines.make("ssmc", dt=DT), object())
@@ -728,7 +728,7 @@ def test_a_host_stall_during_the_approach_restarts_it_and_an_episode_stall_does_
     """Reset's move to the start: a stall past the torque watchdog (the MCU zeroes the torque,
     the brake holds) is acknowledged and the move restarted from where the robot is, with a
     warning, no e-stop; the same stall during an episode's steps e-stops, as any stop does."""
-    from delta4_env.hardware import host as host_mod
+    from delta4_env.backends.serial import backend as host_mod
 
     real_step, calls = host_mod.SerialBackend.step, {"n": 0}
 

@@ -1,4 +1,4 @@
-"""The one joint PD(+I) law (baselines/joint_pd.py)."""
+"""The one joint PD(+I) law (delta4_env/control/joint_pd.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from baselines.joint_pd import JointPD, pd_torque
 from delta4_env import observation
+from delta4_env.control.joint_pd import JointPD, pd_torque
 from delta4_env.description import load
 from delta4_env.env import Delta4TrackEnv
 from delta4_env.evaluation import run_episode

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcu_bench import KINDS, have_firmware_tools
 
-from delta4_env.hardware import protocol as proto
+from delta4_env.backends.serial import protocol as proto
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 

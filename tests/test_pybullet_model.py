@@ -19,8 +19,8 @@ import pytest
 
 from delta4_env import description, disturbances, kinematics, trajectories
 from delta4_env.backends import analytic, make_backend
-from delta4_env.backends.pybullet_backend import CONSTRAINT_MAX_FORCE, PyBulletBackend
-from delta4_env.backends.urdf import ROD_SIDES
+from delta4_env.backends.pybullet.backend import CONSTRAINT_MAX_FORCE, PyBulletBackend
+from delta4_env.backends.pybullet.urdf import ROD_SIDES
 from delta4_env.env import Delta4TrackEnv
 from delta4_env.errors import BackendError
 

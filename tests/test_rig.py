@@ -71,8 +71,9 @@ def test_the_batched_path_runs_the_drive_chain_like_the_env():
     """A rig with every drive-chain source on (fractional delay, lag, per-drive gain and
     offset) plus ripple and encoder: the batched analytic episodes equal the single-env ones
     (measured: bit for bit), and the chain changes the result (the test can fail)."""
+    from delta4_env.app.episodes import batched
+    from delta4_env.app.episodes import single as episodes
     from delta4_env.env import Delta4TrackEnv
-    from delta4_env.studies import batched, episodes
 
     rig = RigModel(
         {

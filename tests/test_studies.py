@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from delta4_env.studies import scenarios, stats
+from delta4_env.app.episodes import scenarios
+from delta4_env.app.studies import stats
 
 
 def cli(argv: list[str]) -> int:
@@ -146,7 +147,8 @@ def test_batched_analytic_episodes_equal_the_env_episodes():
     differencing, noise draws, fault, safety limits) and the kernel integrates each robot with
     the same arithmetic, so the results agree to rounding (measured: bit for bit; tolerance
     1e-9 relative, far below any effect of the sensor quantizer flipping a count)."""
-    from delta4_env.studies import batched, episodes
+    from delta4_env.app.episodes import batched
+    from delta4_env.app.episodes import single as episodes
 
     if not batched.available():
         pytest.skip("AnalyticBatch.from_plants not available")
@@ -241,7 +243,7 @@ def test_resume_of_no_foreign_or_corrupt_study_is_refused_and_nothing_is_overwri
 def test_a_known_payload_rides_on_every_scenario_and_every_tuning_episode():
     """--payload KG: robustness adds it to each scenario's drawn payload (the CSV shows the
     sum); tune's episodes carry it (a heavier platform tracks worse under the same gains)."""
-    from delta4_env.studies import robustness, tune
+    from delta4_env.app.studies import robustness, tune
 
     base = {"seed": 3, "duration": 0.2}
     plain = robustness.draw(base, range(4))
@@ -258,7 +260,7 @@ def test_a_known_payload_rides_on_every_scenario_and_every_tuning_episode():
 def test_a_grid_result_line_cut_by_a_crash_is_ignored(tmp_path):
     """The grid's results file (the ground truth of --resume): whole lines are read, a line a
     SIGKILL cut short is skipped (its trial runs again), a later whole line still counts."""
-    from delta4_env.studies import engine
+    from delta4_env.app.studies import engine
 
     path = tmp_path / "grid.results.jsonl"
     engine._append_result(path, 0, {"x": 1.0})

@@ -33,7 +33,7 @@ PAIRED_KEYS = {"tracking_win_rate", "sync_win_rate", "ci95_sync_win_rate"}
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
-    from delta4_env.studies import engine
+    from delta4_env.app.studies import engine
 
     cluster = engine.connect(None, num_cpus=2)
     yield cluster
@@ -100,7 +100,7 @@ def test_sigkilled_study_resumes_without_rerunning_or_losing_trials(tmp_path):
     first = [json.loads(x) for x in events.read_text().splitlines()]
     finished = {e["index"] for e in first if e["event"] == "complete"}
     assert 3 <= len(finished) < 9
-    from delta4_env.studies.engine import read_results
+    from delta4_env.app.studies.engine import read_results
 
     recorded = set(read_results(out / "robustness.results.jsonl"))
     assert finished <= recorded  # a trial's result is on disk before its "complete" event
@@ -119,7 +119,7 @@ def test_sigkilled_study_resumes_without_rerunning_or_losing_trials(tmp_path):
 def test_tune_writes_gains_toml_that_make_and_load_accept(tmp_path):
     import baselines
     from baselines.gains_file import load_gains
-    from delta4_env.studies import tune
+    from delta4_env.app.studies import tune
 
     config = tune.TuneConfig(
         controller="ssmc",
@@ -146,7 +146,7 @@ def test_tune_writes_gains_toml_that_make_and_load_accept(tmp_path):
 def test_multiseed_training_one_trial_per_seed(tmp_path):
     pytest.importorskip("stable_baselines3")
     from agents.config import TrainConfig
-    from delta4_env.studies.multiseed import parse_seeds, run_seeds
+    from delta4_env.app.studies.multiseed import parse_seeds, run_seeds
 
     assert parse_seeds("0-2,5") == [0, 1, 2, 5]
     cfg = TrainConfig(

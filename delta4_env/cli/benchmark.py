@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from delta4_env import benchmark as bench
 from delta4_env import disturbances as dist_mod
+from delta4_env.app import benchmark as bench
 from delta4_env.evaluation import PAIRS
 
 EXTRA_ROWS = (("SSMC+RL", "residual"), ("CTC", "ctc"))
@@ -179,8 +179,8 @@ def magnitudes(rows, paper) -> dict[str, dict[str, float]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from baselines.paper import tables
     from delta4_env.cli import common
+    from delta4_env.paper import tables
 
     common.check_int(args.seeds, "--seeds", 1, MAX_SEEDS)
     workers = common.check_workers(args.workers)
@@ -336,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
                     w.writerow([scenario, label, metric, *r[metric], *[""] * 8])
     written = [out / "results.json", out / "results.csv"]
     if not args.no_figures:
-        from delta4_env.figures import paper_figures
+        from delta4_env.app.figures import paper_figures
 
         traces = {t.label: r.trace for t, r in results if t.scenario == "paper" and r.trace}
         traces = {label: traces[label] for label in rows if label in traces}

@@ -18,7 +18,7 @@ import sys
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from delta4_env.rig.calibrate import MAPPINGS
+    from delta4_env.app.calibration.objective import MAPPINGS
 
     p = sub.add_parser(
         "calibrate",
@@ -104,7 +104,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from delta4_env.studies import calibrate
+    from delta4_env.app.calibration import study as calibrate
 
     config = calibrate.CalibrateConfig(
         fit=args.fit.split(","),
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         f"delta4 calibrate: {doc['trials_finished']} trials in {doc['search_wall_s']:.0f} s -> "
         f"{args.out}/preset.toml"
     )
-    from delta4_env.rig.report import report_markdown
+    from delta4_env.app.calibration.report import report_markdown
 
     sys.stdout.write(report_markdown(doc))
     return 0

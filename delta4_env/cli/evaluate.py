@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         policy = make_policy(args.controller, env, args.gains)
         if args.on_mcu:
-            from delta4_env.hardware.onboard import on_mcu_policy
+            from delta4_env.backends.serial.onboard import on_mcu_policy
 
             policy = on_mcu_policy(policy, env.backend)
         scored = env

@@ -18,11 +18,11 @@ import threading
 from typing import Any, NoReturn
 
 from delta4_env import description as description_mod
+from delta4_env.app.emulation.mcu_select import MCU_KINDS
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.description import RobotDescription
-from delta4_env.hardware.mcu_select import MCU_KINDS
 
-TOY_PLANT = "integrator"  # a four-joint double integrator (delta4_env.hardware.toy_plant)
+TOY_PLANT = "integrator"  # a four-joint double integrator (delta4_env.app.emulation.toy_plant)
 
 
 def plants() -> tuple[str, ...]:
@@ -74,7 +74,7 @@ def encoder_counts_per_rev(disturbance: str | None) -> int | None:
 def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> Backend:
     """The simulated robot: ``integrator`` (a toy double integrator) or a delta4 backend."""
     if name == TOY_PLANT:
-        from delta4_env.hardware.toy_plant import DoubleIntegratorBackend
+        from delta4_env.app.emulation.toy_plant import DoubleIntegratorBackend
 
         return DoubleIntegratorBackend(control_dt)
     valid = plants()
@@ -206,9 +206,9 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from delta4_env.hardware.emulator import Emulator
-    from delta4_env.hardware.faults import FaultConfig
-    from delta4_env.hardware.mcu import McuConfig
+    from delta4_env.app.emulation.emulator import Emulator
+    from delta4_env.app.emulation.faults import FaultConfig
+    from delta4_env.app.emulation.mcu import McuConfig
 
     if args.count_instructions and args.mcu != "thumb":
         raise ValueError("--count-instructions needs --mcu thumb")

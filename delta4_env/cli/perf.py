@@ -47,12 +47,12 @@ from delta4_env.description import RobotDescription
 
 
 class JointPD:
-    """The one joint PD law (:class:`baselines.joint_pd.JointPD`: the paper's PID gains without
-    the integral, through the units reading) as ``obs -> action``: compiled, so that
+    """The one joint PD law (:class:`~delta4_env.control.joint_pd.JointPD`: the paper's PID
+    gains without the integral, through the units reading) as ``obs -> action``: compiled, so that
     ``delta4 perf`` measures the environment, not the controller's numpy overhead."""
 
     def __init__(self, description: RobotDescription) -> None:
-        from baselines.joint_pd import JointPD as Law
+        from delta4_env.control.joint_pd import JointPD as Law
 
         self.law = Law(description=description)
 

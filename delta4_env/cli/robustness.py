@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
     common.check_int(args.samples, "--samples", 1, MAX_SAMPLES)
     check_study_arguments(args)
-    from delta4_env.studies import robustness
+    from delta4_env.app.studies import robustness
 
     config = robustness.RobustnessConfig(
         controllers=[c for c in args.controllers.split(",") if c.strip()],

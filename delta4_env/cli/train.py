@@ -186,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     dist_mod.preset(args.disturbance)
     resolve(args.trajectory)  # an unknown trajectory fails before any process starts
     if args.seeds is not None:
-        from delta4_env.studies.multiseed import parse_seeds, run_seeds, summary_text
+        from delta4_env.app.studies.multiseed import parse_seeds, run_seeds, summary_text
 
         seeds = parse_seeds(args.seeds)
         if args.workers is not None:

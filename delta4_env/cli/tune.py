@@ -18,7 +18,7 @@ from delta4_env.cli.robustness import add_study_arguments
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from delta4_env.studies.tune import BOUNDS, OBJECTIVES
+    from delta4_env.app.studies.tune import BOUNDS, OBJECTIVES
 
     p = sub.add_parser("tune", help="tune a controller's gains (Optuna TPE on Ray Tune)")
     p.add_argument("--controller", required=True, help=f"controller to tune: {', '.join(BOUNDS)}")
@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
     common.check_int(args.trials, "--trials", 1, MAX_TRIALS)
     check_study_arguments(args)
-    from delta4_env.studies import tune
+    from delta4_env.app.studies import tune
 
     config = tune.TuneConfig(
         controller=args.controller,

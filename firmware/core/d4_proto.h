@@ -1,7 +1,7 @@
 /* delta4 host <-> MCU wire protocol: the constants of docs/protocol.md.
  *
  * Written from the spec; tests/test_firmware.py checks every value below against the Python
- * reference implementation (delta4_env/hardware/protocol.py), so the two cannot drift apart.
+ * reference implementation (delta4_env/backends/serial/protocol.py), so the two cannot drift apart.
  */
 #ifndef D4_PROTO_H
 #define D4_PROTO_H

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from delta4_env import description
+from delta4_env.backends.serial import protocol as proto
+from delta4_env.backends.serial.backend import Lifecycle, SerialBackend
 from delta4_env.errors import BackendError
-from delta4_env.hardware import protocol as proto
-from delta4_env.hardware.host import Lifecycle, SerialBackend
 
 PORT = os.environ.get("DELTA4_RIG_PORT")
 ALLOW_TORQUE = os.environ.get("DELTA4_RIG_ALLOW_TORQUE") == "1"

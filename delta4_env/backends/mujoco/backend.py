@@ -15,7 +15,7 @@ from delta4_env._numba_cache import guard
 from delta4_env.backends.base import Backend, Episode, PlantConfig
 from delta4_env.backends.mujoco._gap import closure_gap_qpos
 from delta4_env.backends.mujoco.mjcf import model_xml
-from delta4_env.backends.urdf import ROD_SIDES
+from delta4_env.backends.pybullet.urdf import ROD_SIDES
 from delta4_env.errors import BackendError, PhysicsError
 from delta4_env.friction import joint_loss
 

@@ -1,6 +1,6 @@
 """MJCF text for the MuJoCo model, generated from a :class:`RobotDescription`.
 
-The same mechanism as the URDF of :mod:`delta4_env.backends.urdf`, in one MuJoCo tree:
+The same mechanism as the URDF of :mod:`delta4_env.backends.pybullet.urdf`, in one MuJoCo tree:
 
 - four upper arms on hinges (axis y of the arm frame, q > 0 lowers the arm), each a uniform bar
   ``upper_arm_mass`` with the bar's own inertia tensor, the rotor inertia ``rotor_inertia`` as
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from delta4_env.backends.urdf import ROD_SIDES, rod_link_name
+from delta4_env.backends.pybullet.urdf import ROD_SIDES, rod_link_name
 from delta4_env.description import RobotDescription
 
 #: Solver settings of the model (why: see :mod:`delta4_env.backends.mujoco`).

@@ -2,7 +2,7 @@
  *
  * The host shared library (x86_64) and the Thumb image run under Unicorn share this layout: only
  * 32-bit fields and byte arrays whose sizes are multiples of 4, so it is the same on both ABIs.
- * delta4_env/hardware/mailbox.py mirrors it (and checks d4_mb_layout at load).
+ * delta4_env/app/emulation/mailbox.py mirrors it (and checks d4_mb_layout at load).
  */
 #ifndef D4_MAILBOX_H
 #define D4_MAILBOX_H

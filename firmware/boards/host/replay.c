@@ -1,8 +1,8 @@
 /* Host test driver: replay an event stream through the C core, write its outputs.
  *
  * Built under AddressSanitizer and UndefinedBehaviorSanitizer by
- * delta4_env.hardware.firmware_build.sanitized_replay(); fed the same streams as the three MCUs
- * (delta4_env/hardware/replay.py), so its output must equal theirs byte for byte.
+ * delta4_env.app.emulation.firmware_build.sanitized_replay(); fed the same streams as the three MCUs
+ * (delta4_env/app/emulation/replay.py), so its output must equal theirs byte for byte.
  *
  *   d4fw-replay EVENTS OUTPUT
  *

@@ -1,4 +1,4 @@
-/* Startup of the Thumb mailbox image run under Unicorn (delta4_env/hardware/thumb.py).
+/* Startup of the Thumb mailbox image run under Unicorn (delta4_env/app/emulation/thumb.py).
  *
  * The runner reads the initial stack pointer and the reset vector from the vector table, runs
  * the reset handler until it reaches d4_thumb_idle (the .data copy, .bss clear and FPU enable

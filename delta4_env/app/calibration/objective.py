@@ -1,0 +1,514 @@
+"""Calibrating the rig model on the paper's rows: search space, simulation, objective,
+sensitivity (the study around it: :mod:`delta4_env.app.calibration.study`).
+
+- **Space** (:func:`search_space`): every parameter of
+  :data:`delta4_env.rig.parameters.PARAMETERS` within its sourced range, one dimension per
+  joint for the per-joint ones, except the command mapping (fixed by ``mapping``: the manual's
+  default ``datasheet`` = 3.8 N m at 8 V, or ``rated`` = 1.3 N m at 8 V) and, when the rig
+  carries a known payload, the unknown tool, and any parameter given as known (``--fix``).
+  Log-scale parameters are searched on a log scale.
+- **Simulation** (:func:`simulate`): Table 1's gains of each controller on the paper's circle
+  (eq 36), one episode per seed (the seed draws the motors' ripple phases), the per-joint
+  tracking RMSE and per-pair synchronization RMSE (eq 37, deg) averaged over the seeds. On the
+  analytic backend all episodes of a point are one batch
+  (:func:`delta4_env.app.episodes.batched.run_scenarios`, equal to the env bit for bit).
+- **Objective** (:func:`objective`): the mean over the fitted numbers of
+  log(sim / paper)^2; an episode that ended early scores a ratio of :data:`FAILED_RATIO`.
+  It takes the fitted rows only (:func:`delta4_env.app.calibration.targets.fitted_rows`).
+- **Sensitivity** (:func:`sensitivity_points`, :func:`sensitivity`): one-at-a-time steps of
+  :data:`STEP` of each dimension's range around the optimum; the Jacobian of the fitted log
+  ratios and a local (Laplace) posterior: per parameter whether the fit can identify it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from delta4_env.app.calibration.targets import METRICS, Rows
+from delta4_env.description import RobotDescription
+from delta4_env.errors import Delta4Error
+from delta4_env.rig.model import RigModel
+from delta4_env.rig.parameters import BY_NAME, GROUPS, PARAMETERS
+
+#: Torque (N m) at the controllers' 8 V full scale, per reading of the drive's analog input.
+MAPPINGS: dict[str, float] = {"datasheet": 3.8, "rated": 1.3}
+#: The sim/paper ratio an episode that ended early (fell, diverged) counts as.
+FAILED_RATIO = 100.0
+#: Objective added per unit of saturated fraction above ``max_saturation`` (a constraint).
+SATURATION_PENALTY = 10.0
+#: One-at-a-time step of the sensitivity analysis, as a fraction of each dimension's range.
+STEP = 0.05
+#: Verdicts of :func:`sensitivity`: posterior std / prior std below / above these.
+IDENTIFIED_SHRINK = 0.3
+UNIDENTIFIED_SHRINK = 0.8
+#: Smallest precision assumed for a number's log (:func:`noise_scale`).
+SIGMA_FLOOR = 0.02
+PAIRS = ("12", "23", "34", "41")
+
+
+class CalibrationError(Delta4Error, ValueError):
+    """A bad calibration option."""
+
+
+def check_mapping(mapping: str) -> float:
+    try:
+        return MAPPINGS[mapping]
+    except KeyError:
+        raise CalibrationError(
+            f"--mapping {mapping!r}: choose one of {', '.join(MAPPINGS)}"
+        ) from None
+
+
+def check_payload(payload: float | None) -> float | None:
+    if payload is None:
+        return None
+    ok = isinstance(payload, int | float) and not isinstance(payload, bool)
+    if not ok or not (math.isfinite(payload) and 0.0 <= payload <= 5.0):
+        raise CalibrationError(f"--payload must be a mass in kg within 0..5, got {payload!r}")
+    return float(payload)
+
+
+# ---- the search space ------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Dim:
+    """One searched number: parameter ``param`` (joint ``joint``, 0-based, if per joint)."""
+
+    key: str
+    param: str
+    joint: int | None
+    low: float
+    high: float
+    log: bool
+
+    def to_unit(self, value: float) -> float:
+        """``value`` as a fraction of the range (log scale for log dimensions)."""
+        if self.log:
+            return (math.log(value) - math.log(self.low)) / (
+                math.log(self.high) - math.log(self.low)
+            )
+        return (value - self.low) / (self.high - self.low)
+
+    def from_unit(self, u: float) -> float:
+        u = min(1.0, max(0.0, u))
+        if self.log:
+            return math.exp(math.log(self.low) + u * (math.log(self.high) - math.log(self.low)))
+        return self.low + u * (self.high - self.low)
+
+
+def parse_fixed(specs: Sequence[str] | Mapping[str, Any] | None) -> dict[str, Any]:
+    """``--fix NAME=VALUE`` (a known parameter, not searched; VALUE one number or, per joint,
+    4 comma-separated ones), validated against the table's ranges."""
+    if not specs:
+        return {}
+    if isinstance(specs, Mapping):
+        items = list(specs.items())
+    else:
+        items = []
+        for spec in specs:
+            name, sep, text = str(spec).partition("=")
+            try:
+                vals = [float(x) for x in text.split(",")] if sep else []
+            except ValueError:
+                vals = []
+            if not vals:
+                raise CalibrationError(f"--fix {spec!r}: expected NAME=VALUE, e.g. coulomb=0.05")
+            items.append((name.strip(), vals[0] if len(vals) == 1 else vals))
+    out: dict[str, Any] = {}
+    for name, value in items:
+        p = BY_NAME.get(name)
+        if p is not None and p.group == "mapping":
+            raise CalibrationError(f"--fix {name}: the mapping is set by --mapping")
+        try:
+            RigModel({name: value})
+        except Delta4Error as exc:
+            raise CalibrationError(f"--fix: {exc}") from None
+        out[name] = list(value) if isinstance(value, list | tuple) else float(value)
+    return out
+
+
+def search_space(
+    mapping: str, payload: float | None = None, fixed: Mapping[str, Any] | None = None
+) -> list[Dim]:
+    """The dimensions of a calibration (see the module docstring); ``fixed`` parameters are
+    known, not searched."""
+    check_mapping(mapping)
+    fixed = fixed or {}
+    if payload is not None and "tool_mass" in fixed:
+        raise CalibrationError("--fix tool_mass and --payload: give the known tool once")
+    dims = []
+    for p in PARAMETERS:
+        if p.group == "mapping" or (p.name == "tool_mass" and payload is not None):
+            continue
+        if p.name in fixed:
+            continue
+        joints: Sequence[int | None] = range(4) if p.per_joint else [None]
+        for j in joints:
+            key = p.name if j is None else f"{p.name}_{j + 1}"
+            dims.append(Dim(key, p.name, j, p.low, p.high, p.log_scale))
+    return dims
+
+
+def nominal_point(space: Sequence[Dim]) -> dict[str, float]:
+    """The table's own values (the first trial of a search)."""
+    out = {}
+    for d in space:
+        v = BY_NAME[d.param].value
+        out[d.key] = float(v[d.joint] if isinstance(v, tuple) else v)
+    return out
+
+
+def rig_from_point(
+    point: Mapping[str, float],
+    mapping: str,
+    payload: float | None,
+    fixed: Mapping[str, Any] | None = None,
+) -> RigModel:
+    """The rig of a point of the space (every group on), with the ``fixed`` parameters."""
+    values: dict[str, Any] = {"torque_at_full_scale": check_mapping(mapping)}
+    values.update({k: tuple(v) if isinstance(v, list) else v for k, v in (fixed or {}).items()})
+    if payload is not None:
+        values["tool_mass"] = 0.0  # a known payload rides on top (:func:`conditions`)
+    per: dict[str, list[float]] = {}
+    for key, v in point.items():
+        name, _, joint = key.rpartition("_")
+        if joint.isdigit() and name in BY_NAME and BY_NAME[name].per_joint:
+            per.setdefault(name, [math.nan] * 4)[int(joint) - 1] = float(v)
+        elif key in BY_NAME:
+            values[key] = float(v)
+        else:
+            raise CalibrationError(f"unknown search dimension {key!r}")
+    for name, vals in per.items():
+        if any(math.isnan(x) for x in vals):
+            raise CalibrationError(f"search point lacks a joint of {name}")
+        values[name] = tuple(vals)
+    if "encoder_counts_per_rev" in values:  # x4 decoding of the drive's pulse output
+        values["encoder_counts_per_rev"] = 4.0 * round(values["encoder_counts_per_rev"] / 4.0)
+    return RigModel(values, frozenset(GROUPS))
+
+
+def point_from_rig(rig: RigModel, space: Sequence[Dim]) -> dict[str, float]:
+    out = {}
+    for d in space:
+        v = rig.value(d.param)
+        out[d.key] = float(v[d.joint] if isinstance(v, tuple) else v)
+    return out
+
+
+# ---- simulation ------------------------------------------------------------------------------
+class _Case:
+    """One episode of a batch: a disturbance set, the episode's seed, its place in the batch
+    (a :class:`~delta4_env.app.episodes.scenarios.Scenario`'s shape)."""
+
+    def __init__(self, dist: Any, seed: int, tag: int) -> None:
+        self.dist = dist
+        self.episode_seed = int(seed)
+        self.tag = tag
+
+    def disturbances(self) -> Any:
+        return self.dist
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"scenario": self.tag}
+
+
+class PresetRig:
+    """A disturbance preset (or set) in the shape :func:`simulate` takes: the description's own
+    mapping, the preset's disturbances (e.g. to score ``paper-rig`` against the paper)."""
+
+    def __init__(self, preset: Any) -> None:
+        from delta4_env.disturbances import preset as resolve
+
+        self.dist = resolve(preset)
+
+    def description(self, base: RobotDescription) -> RobotDescription:
+        return base
+
+    def disturbances(self, base: RobotDescription) -> Any:
+        return self.dist
+
+
+def conditions(rig: Any, base: RobotDescription, payload: float | None) -> tuple[Any, Any]:
+    """(description, disturbances) the env runs the rig with; a known payload on top."""
+    desc = rig.description(base)
+    dist = rig.disturbances(base)
+    if payload:
+        dist = dist.with_payload(payload)
+    return desc, dist
+
+
+def simulate(
+    rig: Any,
+    controllers: Sequence[str],
+    seeds: Sequence[int],
+    backend: str = "analytic",
+    *,
+    payload: float | None = None,
+    duration: float | None = None,
+    base: RobotDescription | None = None,
+    trajectory: str = "circle",
+) -> dict[str, dict[str, Any]]:
+    """Per controller: ``tracking`` (4, per joint), ``sync`` (4, per pair) RMSE in deg, means
+    over the episodes seeded ``seeds``; ``saturated_fraction``; ``failed`` (an episode ended
+    early); ``episodes``: the per-seed means (tracking, sync)."""
+    return simulate_many(
+        [rig], controllers, seeds, backend, payload=payload, duration=duration, base=base,
+        trajectory=trajectory,
+    )[0]  # fmt: skip
+
+
+def simulate_many(
+    rigs: Sequence[Any],
+    controllers: Sequence[str],
+    seeds: Sequence[int],
+    backend: str = "analytic",
+    *,
+    payload: float | None = None,
+    duration: float | None = None,
+    base: RobotDescription | None = None,
+    trajectory: str = "circle",
+) -> list[dict[str, dict[str, Any]]]:
+    """:func:`simulate` of several rigs that share one command mapping; on the analytic
+    backend all their episodes are one batch."""
+    from delta4_env.description import load
+    from delta4_env.trajectories import resolve
+
+    base = base or load()
+    both = [conditions(r, base, payload) for r in rigs]
+    desc = both[0][0]
+    if any(d != desc for d, _ in both):
+        raise CalibrationError("simulate_many: the rigs must share one description (mapping)")
+    T = float(resolve(trajectory).period if duration is None else duration)
+    if backend == "analytic":
+        from delta4_env.app.episodes import batched
+
+        cases = [_Case(dist, s, k) for k, (_, dist) in enumerate(both) for s in seeds]
+        rows = batched.run_scenarios(cases, list(controllers), trajectory, T, desc)
+    else:
+        rows = []
+        for k, (_, dist) in enumerate(both):
+            for row in _single_env(desc, dist, controllers, seeds, backend, trajectory, T):
+                rows.append({**row, "scenario": k})
+    return [_means([r for r in rows if r["scenario"] == k], controllers) for k in range(len(rigs))]
+
+
+def _means(rows: list[dict[str, Any]], controllers: Sequence[str]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for c in controllers:
+        mine = [r for r in rows if r["controller"] == c]
+        out[c] = {
+            "tracking": [float(np.mean([r[f"tracking_j{j}"] for r in mine])) for j in (1, 2, 3, 4)],
+            "sync": [float(np.mean([r[f"sync_{p}"] for r in mine])) for p in PAIRS],
+            "saturated_fraction": float(np.mean([r["saturated_fraction"] for r in mine])),
+            "failed": any(bool(r["terminated"]) for r in mine),
+            "episodes": [[r["tracking_rmse_deg"], r["sync_rmse_deg"]] for r in mine],
+        }
+    return out
+
+
+def _single_env(desc, dist, controllers, seeds, backend, trajectory, duration) -> list[dict]:
+    from delta4_env.app.episodes import single as episodes
+    from delta4_env.env import Delta4TrackEnv
+
+    env = Delta4TrackEnv(
+        trajectory=trajectory, duration=duration, backend=backend, disturbance=dist,
+        description=desc,
+    )  # fmt: skip
+    rows = []
+    try:
+        for s in seeds:
+            for c in controllers:
+                policy = episodes.make_policy(c, env.dt, env.description)
+                rows.append({"controller": c, **episodes.run_policy(env, policy, int(s))})
+    finally:
+        env.close()
+    return rows
+
+
+# ---- objective and ratios --------------------------------------------------------------------
+def ratios(sim: Mapping[str, Mapping[str, Any]], targets: Rows) -> dict[str, dict[str, list]]:
+    """sim / paper per number of ``targets``; a failed controller's numbers: FAILED_RATIO."""
+    out: dict[str, dict[str, list]] = {}
+    for c, row in targets.rows.items():
+        s = sim[c]
+        out[c] = {}
+        for m in METRICS:
+            vals = []
+            for x, p in zip(s[m], row[m], strict=True):
+                r = x / p if (math.isfinite(x) and x > 0) else FAILED_RATIO
+                vals.append(FAILED_RATIO if s["failed"] else float(r))
+            out[c][m] = vals
+    return out
+
+
+def flat(r: Mapping[str, Mapping[str, Sequence[float]]]) -> list[float]:
+    return [float(x) for row in r.values() for m in METRICS for x in row[m]]
+
+
+def objective(sim: Mapping[str, Mapping[str, Any]], targets: Rows) -> float:
+    """Mean over the numbers of ``targets`` of log(sim / paper)^2."""
+    logs = np.log(flat(ratios(sim, targets)))
+    return float(np.mean(logs**2))
+
+
+def penalized(value: float, saturated: float, limit: float | None) -> float:
+    """``value`` plus :data:`SATURATION_PENALTY` per unit of the fitted controllers' saturated
+    fraction above ``limit`` (None: no constraint). The constraint states a physical prior:
+    the rig's analog commands are not pinned at their full scale most of the time."""
+    if limit is None:
+        return value
+    return value + SATURATION_PENALTY * max(0.0, saturated - limit)
+
+
+def summary(r: Mapping[str, Mapping[str, Sequence[float]]]) -> dict[str, Any]:
+    """Median ratio, the worst (farthest from 1 on a log scale), how many within 1.5x."""
+    v = np.asarray(flat(r))
+    worst = float(v[int(np.argmax(np.abs(np.log(v))))])
+    return {
+        "median": float(np.median(v)),
+        "worst": worst,
+        "worst_factor": float(max(worst, 1.0 / worst)),
+        "within_1_5x": int(np.sum(np.abs(np.log(v)) <= math.log(1.5))),
+        "numbers": int(v.size),
+        "mean_sq_log": float(np.mean(np.log(v) ** 2)),
+    }
+
+
+# ---- sensitivity and identifiability ---------------------------------------------------------
+def sensitivity_points(
+    space: Sequence[Dim], center: Mapping[str, float], step: float = STEP
+) -> list[dict[str, Any]]:
+    """One-at-a-time steps: for each dimension the points at -step and +step of its range
+    (one side only at a bound, then the other side doubled)."""
+    jobs = []
+    for d in space:
+        u = d.to_unit(center[d.key])
+        lo, hi = u - step, u + step
+        if lo < 0:
+            lo, hi = u, u + 2 * step
+        if hi > 1:
+            lo, hi = u - 2 * step, u
+        for side, uu in (("minus", lo), ("plus", hi)):
+            point = dict(center)
+            point[d.key] = d.from_unit(uu)
+            jobs.append({"key": d.key, "side": side, "u": uu, "point": point})
+    return jobs
+
+
+def noise_scale(sim: Mapping[str, Mapping[str, Any]], targets: Rows) -> list[float]:
+    """Per fitted number, the seed-to-seed spread of its log (std over the episodes of the
+    controller's mean tracking or sync RMSE; at least :data:`SIGMA_FLOOR`): how precisely one
+    run, the rig's or the simulation's, can fix that number."""
+    out = []
+    for c in targets.controllers:
+        ep = np.log(np.asarray(sim[c]["episodes"], dtype=float))
+        sd = ep.std(axis=0, ddof=1) if len(ep) > 1 else np.zeros(2)
+        for m, k in zip(METRICS, (0, 1), strict=True):
+            out += [max(float(sd[k]), SIGMA_FLOOR)] * len(targets.rows[c][m])
+    return out
+
+
+def sensitivity(
+    space: Sequence[Dim],
+    jobs: Sequence[Mapping[str, Any]],
+    results: Sequence[Mapping[str, Any]],
+    sigma: Sequence[float],
+) -> dict[str, Any]:
+    """Local identifiability from the :func:`sensitivity_points` jobs and their results
+    (``log_ratios`` of the fitted numbers, ``objective``).
+
+    J = d(log ratio) / d(position in the range), by central differences. With ``sigma`` the
+    precision of each number (:func:`noise_scale`), the Laplace approximation of the fit with a
+    uniform prior over each range (variance 1/12) has the posterior covariance
+    C = (J^T W J + 12 I)^-1, W = diag(1 / sigma^2). Per dimension: ``shrink`` = posterior std
+    / prior std (1: the data say nothing, the range alone bounds it; 0: pinned), and the
+    verdict: identified (shrink < :data:`IDENTIFIED_SHRINK`), not identifiable (shrink >
+    :data:`UNIDENTIFIED_SHRINK`) or weakly identified. ``directions``: how many combinations
+    of the parameters the data fix better than their ranges do (singular values of W^1/2 J
+    above sqrt(12)); at most the number of fitted numbers."""
+    by: dict[str, dict[str, tuple[float, Mapping[str, Any]]]] = {}
+    for job, res in zip(jobs, results, strict=True):
+        by.setdefault(job["key"], {})[job["side"]] = (job["u"], res)
+    cols, per_dim = [], {}
+    for d in space:
+        (u0, r0), (u1, r1) = by[d.key]["minus"], by[d.key]["plus"]
+        col = (np.asarray(r1["log_ratios"]) - np.asarray(r0["log_ratios"])) / (u1 - u0)
+        cols.append(col)
+        per_dim[d.key] = {
+            "objective_minus": float(r0["objective"]),
+            "objective_plus": float(r1["objective"]),
+            "jacobian": [float(x) for x in col],
+        }
+    J = np.stack(cols, axis=1)
+    w = 1.0 / np.asarray(sigma, dtype=float)
+    Jw = J * w[:, None]
+    prior = 12.0
+    cov = np.linalg.inv(Jw.T @ Jw + prior * np.eye(J.shape[1]))
+    std = np.sqrt(np.diag(cov))
+    sv = np.linalg.svd(Jw, compute_uv=False)
+    verdicts = {}
+    for i, d in enumerate(space):
+        shrink = float(std[i] * math.sqrt(prior))
+        alone = float(np.linalg.norm(Jw[:, i]))
+        verdict = (
+            "identified"
+            if shrink < IDENTIFIED_SHRINK
+            else ("not identifiable" if shrink > UNIDENTIFIED_SHRINK else "weakly identified")
+        )
+        per_dim[d.key].update(
+            posterior_std=float(std[i]),
+            shrink=shrink,
+            conditional_std=float(1 / max(alone, 1e-12)),
+            verdict=verdict,
+        )
+        verdicts.setdefault(d.param, []).append((d.joint, verdict, shrink))
+    per_param = {}
+    for name, items in verdicts.items():
+        kinds = {v for _, v, _ in items}
+        verdict = kinds.pop() if len(kinds) == 1 else "mixed"
+        per_param[name] = {
+            "verdict": verdict,
+            "shrink": [s for _, _, s in items],
+            "identified_joints": [
+                j + 1 for j, v, _ in items if j is not None and v == "identified"
+            ],
+        }
+    corr = cov / np.outer(std, std)
+    strong = []
+    for i in range(len(space)):
+        for k in range(i + 1, len(space)):
+            if abs(corr[i, k]) >= 0.5:
+                strong.append([space[i].key, space[k].key, float(corr[i, k])])
+    strong.sort(key=lambda x: -abs(x[2]))
+    return {
+        "step": STEP,
+        "sigma": [float(x) for x in sigma],
+        "thresholds": {
+            "identified_shrink": IDENTIFIED_SHRINK,
+            "unidentified_shrink": UNIDENTIFIED_SHRINK,
+        },
+        "dimensions": per_dim,
+        "parameters": per_param,
+        "singular_values": [float(x) for x in sv],
+        "directions": int(np.sum(sv > math.sqrt(prior))),
+        "correlated": strong[:20],
+    }
+
+
+def top_spread(
+    space: Sequence[Dim], points: Sequence[Mapping[str, float]]
+) -> dict[str, dict[str, float]]:
+    """Per dimension over the best trials: mean and std of the position in the range (0..1).
+    A uniform spread has std 0.29: the search did not pin that dimension down."""
+    out = {}
+    for d in space:
+        u = np.array([d.to_unit(p[d.key]) for p in points]) if points else np.zeros(0)
+        out[d.key] = {
+            "mean_u": float(u.mean()) if u.size else math.nan,
+            "std_u": float(u.std()) if u.size else math.nan,
+        }
+    return out

@@ -1,0 +1,269 @@
+"""The mailbox board from the host side: the C layout of ``firmware/boards/host/d4_mailbox.h``.
+
+The C core runs behind a block of RAM (the mailbox): the host writes the time, the encoder
+timer counts, the inputs and the received bytes, calls an entry point (``d4_mb_poll``,
+``d4_mb_tick``), then reads the bytes to send, the torque outputs, servo-on and the status.
+:class:`MailboxMcu` implements :class:`~.mcu.McuCore` over that protocol; the C build
+(:mod:`.ccore`, in-process memory) and the Thumb build (:mod:`.thumb`, Unicorn memory) only
+supply the memory access and the call. :func:`config_header` writes the same constants as a C
+header for the STM32 image.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from collections.abc import Sequence
+
+from delta4_env.app.emulation.mcu import McuConfig, McuStatus
+from delta4_env.backends.serial.protocol import N_JOINTS, PROTOCOL_VERSION, McuState
+
+MAGIC = 0x424D3444
+RX_MAX = 512
+TX_MAX = 4096
+I4 = ctypes.c_int32 * 4
+
+
+class Config(ctypes.Structure):
+    """``d4_config_t``."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32),
+        ("schema_hash", ctypes.c_uint32),
+        ("control_period_us", ctypes.c_uint32),
+        ("watchdog_periods", ctypes.c_uint32),
+        ("encoder_bits", ctypes.c_uint32),
+        ("timer_counts_per_rev", ctypes.c_uint32),
+        ("enc_sign", I4),
+        ("enc_offset", I4),
+        ("hard_lower", I4),
+        ("hard_upper", I4),
+        ("torque_limit", ctypes.c_float),
+        ("hard_velocity", ctypes.c_float),
+        ("velocity_scale", ctypes.c_float),
+        ("velocity_alpha", ctypes.c_float),
+        ("full_scale_volts", ctypes.c_float),
+        ("nm_per_volt", ctypes.c_float),
+        ("dt", ctypes.c_float),
+        ("resolution", ctypes.c_float),
+    ]
+
+
+STATUS_FIELDS = (
+    *("state", "faults", "flags", "session_open", "frames_rx", "rx_bad_frames"),
+    *("torque_commands", "watchdog_trips", "watchdog_latency_us", "events", "tx_overflows"),
+    *("estop_reason", "tx_seq", "seq_floor", "recovery", "reserved"),
+)
+
+
+class Status(ctypes.Structure):
+    """``d4_mb_status_t``."""
+
+    _fields_ = [(name, ctypes.c_uint32) for name in STATUS_FIELDS]
+
+
+class Mailbox(ctypes.Structure):
+    """``d4_mailbox_t``."""
+
+    _fields_ = [
+        ("magic", ctypes.c_uint32),
+        ("size", ctypes.c_uint32),
+        ("config", Config),
+        ("now_us", ctypes.c_uint32),
+        ("timer", I4),
+        ("inputs", ctypes.c_uint32),
+        ("rx_len", ctypes.c_uint32),
+        ("rx_pos", ctypes.c_uint32),
+        ("rx", ctypes.c_uint8 * RX_MAX),
+        ("torque", ctypes.c_float * 4),
+        ("servo_on", ctypes.c_uint32),
+        ("tx_len", ctypes.c_uint32),
+        ("tx_dropped", ctypes.c_uint32),
+        ("status", Status),
+        ("tx", ctypes.c_uint8 * TX_MAX),
+    ]
+
+
+#: (sizeof mailbox, sizeof config, offsets of now_us, rx, torque, status, tx, version): what the
+#: firmware exports as ``d4_mb_layout``, checked at load.
+LAYOUT = (
+    ctypes.sizeof(Mailbox),
+    ctypes.sizeof(Config),
+    Mailbox.now_us.offset,
+    Mailbox.rx.offset,
+    Mailbox.torque.offset,
+    Mailbox.status.offset,
+    Mailbox.tx.offset,
+    PROTOCOL_VERSION,
+)
+IN_START = Mailbox.now_us.offset
+RX_START = Mailbox.rx.offset
+OUT_START = Mailbox.torque.offset
+OUT_END = Mailbox.tx.offset
+
+
+def _f32_limit(x: float) -> float:
+    return 3.4e38 if math.isinf(x) else x
+
+
+def config_struct(cfg: McuConfig) -> Config:
+    """The C ``d4_config_t`` of a configuration."""
+    return Config(
+        version=cfg.version,
+        schema_hash=cfg.schema_hash,
+        control_period_us=cfg.period_us,
+        watchdog_periods=cfg.watchdog_periods,
+        encoder_bits=cfg.encoder_bits,
+        timer_counts_per_rev=cfg.counts_per_rev,
+        enc_sign=I4(*cfg.enc_sign),
+        enc_offset=I4(*cfg.enc_offset),
+        hard_lower=I4(*[cfg.hard_lower_counts] * N_JOINTS),
+        hard_upper=I4(*[cfg.hard_upper_counts] * N_JOINTS),
+        torque_limit=cfg.torque_limit,
+        hard_velocity=_f32_limit(cfg.hard_velocity),
+        velocity_scale=cfg.velocity_scale,
+        velocity_alpha=cfg.velocity_alpha,
+        full_scale_volts=cfg.full_scale_volts,
+        nm_per_volt=cfg.nm_per_volt,
+        dt=cfg.dt32,
+        resolution=cfg.resolution32,
+    )
+
+
+def config_header(description_path: str | None = None, control_dt: float = 1e-3) -> str:
+    """``d4_rig_config.h`` for the STM32 image: the constants of ``McuConfig.from_description``
+    (the numbers live in robot.toml), the encoder timers at the paper-rig model's resolution
+    (``disturbances.PAPER_RIG.encoder_counts_per_rev``: the drives' pulse output, x4)."""
+    from delta4_env import description
+    from delta4_env.disturbances import PAPER_RIG
+
+    desc = description.load(description_path) if description_path else description.load()
+    mcu = McuConfig.from_description(
+        desc, control_dt, timer_counts_per_rev=PAPER_RIG.encoder_counts_per_rev
+    )
+    cfg = config_struct(mcu)
+
+    def arr(a: ctypes.Array) -> str:
+        return "{" + ", ".join(str(int(x)) for x in a) + "}"
+
+    def flt(x: float) -> str:
+        return f"{float(ctypes.c_float(x).value)!r}f"
+
+    volts_per_nm = desc.command_full_scale_volts / desc.command_full_scale_torque
+    return (
+        "/* generated by delta4_env.app.emulation.firmware_build from the robot description:"
+        f" {desc.name} */\n"
+        "#define D4_RIG_CONFIG { \\\n"
+        f"    {cfg.version}u, 0x{cfg.schema_hash:08X}u, {cfg.control_period_us}u, "
+        f"{cfg.watchdog_periods}u, {cfg.encoder_bits}u, {cfg.timer_counts_per_rev}u, \\\n"
+        f"    {arr(cfg.enc_sign)}, {arr(cfg.enc_offset)}, \\\n"
+        f"    {arr(cfg.hard_lower)}, {arr(cfg.hard_upper)}, \\\n"
+        f"    {flt(cfg.torque_limit)}, {flt(cfg.hard_velocity)}, {flt(cfg.velocity_scale)}, "
+        f"{flt(cfg.velocity_alpha)}, \\\n"
+        f"    {flt(cfg.full_scale_volts)}, {flt(cfg.nm_per_volt)}, {flt(cfg.dt)}, "
+        f"{flt(cfg.resolution)} }}\n"
+        f"#define D4_RIG_VOLTS_PER_NM {flt(volts_per_nm)}\n"
+        f"#define D4_RIG_FULL_SCALE_VOLTS {flt(desc.command_full_scale_volts)}\n"
+    )
+
+
+class MailboxMcu:
+    """:class:`~.mcu.McuCore` over a mailbox; subclasses give memory access and calls."""
+
+    kind = "mailbox"
+
+    def __init__(self, config: McuConfig) -> None:
+        self.config = config
+        self._torque: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._son = False
+        self._status = Status()
+        self._inputs = Mailbox()
+        self._tx_dropped = 0
+
+    # memory access and calls (the C build: in-process; the Thumb build: Unicorn)
+    def _write(self, offset: int, data: bytes) -> None:
+        raise NotImplementedError
+
+    def _read(self, offset: int, size: int) -> bytes:
+        raise NotImplementedError
+
+    def _call(self, name: str) -> int:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the engine or the library copy."""
+
+    def _start(self) -> None:
+        """Write the configuration and run ``d4_mb_init``."""
+        self._write(Mailbox.config.offset, bytes(config_struct(self.config)))
+        if self._call("d4_mb_init") != 0:
+            raise ValueError(f"the firmware refused the configuration {self.config!r}")
+        self._collect()
+
+    def _run(self, entry: str, now_us: int, timer: Sequence[int], inputs: int, rx: bytes) -> bytes:
+        m = self._inputs
+        m.now_us = now_us & 0xFFFFFFFF
+        m.timer[:] = [int(x) for x in timer]
+        m.inputs = inputs
+        m.rx_len = len(rx)
+        m.rx_pos = 0
+        head = bytes(m)[IN_START:RX_START]
+        self._write(IN_START, head + rx)
+        self._write(Mailbox.tx_len.offset, b"\0\0\0\0")
+        self._call(entry)
+        return self._collect()
+
+    def _collect(self) -> bytes:
+        raw = self._read(OUT_START, OUT_END - OUT_START)
+        out = Mailbox.from_buffer_copy(bytes(OUT_START) + raw + bytes(TX_MAX))
+        self._torque = tuple(float(x) for x in out.torque)  # type: ignore[assignment]
+        self._son = bool(out.servo_on)
+        self._status = out.status
+        self._tx_dropped = out.tx_dropped
+        return self._read(OUT_END, out.tx_len) if out.tx_len else b""
+
+    # ---- McuCore ---------------------------------------------------------------------------
+    def receive(self, data: bytes, now_us: int) -> bytes:
+        out = []
+        timer = list(self._inputs.timer)
+        for k in range(0, len(data), RX_MAX):
+            out.append(
+                self._run("d4_mb_poll", now_us, timer, self._inputs.inputs, data[k : k + RX_MAX])
+            )
+        return b"".join(out)
+
+    def tick(self, now_us: int, timer: Sequence[int], inputs: int) -> bytes:
+        return self._run("d4_mb_tick", now_us, timer, inputs, b"")
+
+    def plant_fault(self, now_us: int) -> bytes:
+        return self._run(
+            "d4_mb_plant_fault", now_us, list(self._inputs.timer), self._inputs.inputs, b""
+        )
+
+    @property
+    def torque(self) -> tuple[float, float, float, float]:
+        return self._torque
+
+    @property
+    def servo_on(self) -> bool:
+        return self._son
+
+    def status(self) -> McuStatus:
+        s = self._status
+        return McuStatus(
+            McuState(s.state),
+            s.faults,
+            s.flags,
+            bool(s.session_open),
+            s.frames_rx,
+            s.rx_bad_frames,
+            s.torque_commands,
+            s.watchdog_trips,
+            s.watchdog_latency_us,
+            s.events,
+            s.tx_overflows + self._tx_dropped,
+            s.estop_reason,
+            s.tx_seq,
+            s.seq_floor,
+            s.recovery,
+        )

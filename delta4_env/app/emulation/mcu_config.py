@@ -1,0 +1,186 @@
+"""The MCU's constants and the interface the three MCUs share (python, c, thumb)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+
+from delta4_env.backends.serial.protocol import PROTOCOL_VERSION, SCHEMA_HASH, McuState
+from delta4_env.description import RobotDescription
+
+# board inputs sampled at the tick (firmware/core/d4_proto.h D4_IN_*)
+IN_ESTOP = 1 << 0
+IN_ALARM_1 = 1 << 1  # bits 1..4: drive ALM outputs, joints 1..4
+IN_ENCODER_ERROR = 1 << 5
+I32_MIN, I32_MAX = -(2**31), 2**31 - 1
+F32 = np.float32
+
+
+@dataclasses.dataclass(frozen=True)
+class McuConfig:
+    """Firmware constants; ``hard_*`` are its own limits, outside the host's soft limits.
+
+    ``timer_counts_per_rev``: what the board's encoder timers count per joint revolution (None:
+    ``2**encoder_bits``, the wire unit); the MCU converts to wire counts and differentiates them
+    over one tick for the velocity, low-pass filtered by ``velocity_alpha`` (1: none).
+    """
+
+    control_dt: float = 1e-3
+    watchdog_periods: int = 5
+    torque_limit: float = 1.3  # N*m: command_full_scale_torque, the torque at full-scale volts
+    encoder_bits: int = 17
+    hard_lower: float = -math.inf  # rad
+    hard_upper: float = math.inf  # rad
+    hard_velocity: float = math.inf  # rad/s
+    timer_counts_per_rev: int | None = None
+    velocity_alpha: float = 1.0
+    enc_sign: tuple[int, int, int, int] = (1, 1, 1, 1)
+    enc_offset: tuple[int, int, int, int] = (0, 0, 0, 0)
+    full_scale_volts: float = 8.0  # V: the analog command's range (command_full_scale_volts)
+    version: int = PROTOCOL_VERSION
+    schema_hash: int = SCHEMA_HASH
+
+    def __post_init__(self) -> None:
+        if isinstance(self.watchdog_periods, bool) or not (
+            isinstance(self.watchdog_periods, int) and 1 <= self.watchdog_periods <= 0xFFFF
+        ):
+            raise ValueError(f"watchdog_periods must be 1..65535, got {self.watchdog_periods!r}")
+        if not (math.isfinite(self.control_dt) and 1e-4 <= self.control_dt <= 1.0):
+            raise ValueError(f"control_dt must be within 0.1 ms..1 s, got {self.control_dt!r}")
+        if not (math.isfinite(self.torque_limit) and self.torque_limit > 0):
+            raise ValueError(f"torque_limit must be > 0 N*m, got {self.torque_limit!r}")
+        if not 0.0 < self.velocity_alpha <= 1.0:
+            raise ValueError(f"velocity_alpha must be in (0, 1], got {self.velocity_alpha!r}")
+        if self.timer_counts_per_rev is not None and not self.timer_counts_per_rev >= 1:
+            raise ValueError("timer_counts_per_rev must be >= 1")
+        if any(s not in (1, -1) for s in self.enc_sign):
+            raise ValueError(f"enc_sign must be +1 or -1 per joint, got {self.enc_sign!r}")
+
+    @classmethod
+    def from_description(
+        cls,
+        desc: RobotDescription,
+        control_dt: float = 1e-3,
+        watchdog_periods: int = 5,
+        limit_margin: float = math.radians(5.0),
+        velocity_factor: float = 1.5,
+        **changes: object,
+    ) -> McuConfig:
+        """Limits from a description: hard joint band ``limit_margin`` outside the description's;
+        the clamp at the torque of full-scale volts (``command_full_scale_torque``)."""
+        values: dict[str, object] = {
+            "control_dt": control_dt,
+            "watchdog_periods": watchdog_periods,
+            "torque_limit": desc.command_full_scale_torque,
+            "full_scale_volts": desc.command_full_scale_volts,
+            "encoder_bits": desc.encoder_bits,
+            "hard_lower": desc.joint_lower - limit_margin,
+            "hard_upper": desc.joint_upper + limit_margin,
+            "hard_velocity": desc.max_joint_velocity * velocity_factor,
+        }
+        values.update(changes)
+        return cls(**values)  # type: ignore[arg-type]
+
+    @property
+    def period_us(self) -> int:
+        return round(self.control_dt * 1e6)
+
+    @property
+    def resolution(self) -> float:
+        """One wire count, rad."""
+        return 2.0 * math.pi / (2**self.encoder_bits)
+
+    @property
+    def counts_per_rev(self) -> int:
+        """Encoder timer counts per revolution."""
+        return self.timer_counts_per_rev or 2**self.encoder_bits
+
+    def _wire(self, rad: float) -> int:
+        if math.isinf(rad):
+            return I32_MAX if rad > 0 else I32_MIN
+        return max(I32_MIN, min(I32_MAX, round(rad / self.resolution)))
+
+    @property
+    def hard_lower_counts(self) -> int:
+        return self._wire(self.hard_lower)
+
+    @property
+    def hard_upper_counts(self) -> int:
+        return self._wire(self.hard_upper)
+
+    @property
+    def nm_per_volt(self) -> float:
+        """N*m per volt of the analog command, the float32 the firmware stores."""
+        return float(F32(self.torque_limit / self.full_scale_volts))
+
+    @property
+    def dt32(self) -> float:
+        """The control period (s) as the float32 the firmware's laws integrate with."""
+        return float(F32(self.period_us * 1e-6))
+
+    @property
+    def resolution32(self) -> float:
+        return float(F32(self.resolution))
+
+    @property
+    def velocity_scale(self) -> float:
+        """rad/s per timer count per period, as the float32 the firmware stores."""
+        return float(F32(2.0 * math.pi / self.counts_per_rev / (self.period_us * 1e-6)))
+
+    def timer_counts(self, q: Sequence[float]) -> list[int]:
+        """What the board's encoder timers read at joint angles ``q`` (rad): the emulator's
+        encoders (sign and offset inverted, rounded to whole counts)."""
+        res = 2.0 * math.pi / self.counts_per_rev
+        out = []
+        for i, x in enumerate(q):
+            joint = math.floor(float(x) / res + 0.5)
+            out.append(max(I32_MIN, min(I32_MAX, (joint - self.enc_offset[i]) * self.enc_sign[i])))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class McuStatus:
+    """The MCU's state and counters (the same fields for the three MCUs)."""
+
+    state: McuState
+    faults: int  # latched
+    flags: int  # as sent: latched + live
+    session_open: bool
+    frames_rx: int
+    rx_bad_frames: int
+    torque_commands: int
+    watchdog_trips: int
+    watchdog_latency_us: int
+    events: int
+    tx_overflows: int
+    estop_reason: int
+    tx_seq: int
+    seq_floor: int
+    recovery: int
+
+
+class McuCore(Protocol):
+    """What the emulator needs from an MCU: the Python reference, the C core, the Thumb build."""
+
+    kind: str
+    config: McuConfig
+
+    def receive(self, data: bytes, now_us: int) -> bytes: ...
+
+    def tick(self, now_us: int, timer: Sequence[int], inputs: int) -> bytes: ...
+
+    def plant_fault(self, now_us: int) -> bytes: ...
+
+    @property
+    def torque(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def servo_on(self) -> bool: ...
+
+    def status(self) -> McuStatus: ...
+
+    def close(self) -> None: ...

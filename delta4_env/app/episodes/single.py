@@ -1,0 +1,145 @@
+"""Episodes of a study through the ordinary single-robot environment (any backend).
+
+A row is one (scenario, controller) episode: the scenario's parameters
+(:data:`delta4_env.app.episodes.scenarios.FIELDS`) and the paper's metrics (eq 37, degrees):
+mean and per-joint tracking RMSE, mean and per-pair synchronization RMSE, the fraction of
+control steps at the controller's output limit, whether and why the episode ended early.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from delta4_env.app.episodes.scenarios import Scenario
+from delta4_env.evaluation import METRIC_COLUMNS, metric_columns, run_episode
+
+#: Metric columns of a row, after the scenario's.
+METRICS: tuple[str, ...] = (
+    *METRIC_COLUMNS,
+    "saturated_fraction",
+    "steps",
+    "terminated",
+    "termination_reason",
+    "wall_s",
+)
+#: Saturation is |action| >= SATURATION_MARGIN x the controller's output limit.
+SATURATION_MARGIN = 1.0 - 1e-6
+
+
+def check_controllers(specs: Iterable[str]) -> list[str]:
+    """Validated controller specs (``name`` or ``name:PATH``), lower-cased names; ValueError
+    naming an unknown one and the valid names."""
+    import baselines
+
+    out = []
+    for spec in specs:
+        name, sep, arg = str(spec).strip().partition(":")
+        if not name:
+            raise ValueError(f"--controllers: empty controller name in {spec!r}")
+        baselines.display_name(name)  # ValueError naming the valid ones
+        out.append(name.strip().lower() + (sep + arg if sep else ""))
+    if not out:
+        raise ValueError("--controllers: give at least one controller")
+    if len(set(out)) != len(out):
+        raise ValueError(f"--controllers: a controller is listed twice in {','.join(out)}")
+    return out
+
+
+def make_policy(spec: str, dt: float, description: Any, gains: Any = None) -> Any:
+    """A controller (or agent) by spec (:func:`baselines.make_from_spec`)."""
+    import baselines
+
+    return baselines.make_from_spec(spec, dt, description, gains)
+
+
+def output_limit(policy: Any) -> float:
+    """The largest |action| a policy can command: the drive's full scale for the paper's laws
+    (a fraction of the peak torque), the peak itself (1) for anything else."""
+    return float(getattr(policy, "full_scale_fraction", 1.0))
+
+
+class SaturationCounter:
+    """A predictor wrapper counting the steps with any joint at the policy's output limit."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+        self.limit = output_limit(policy) * SATURATION_MARGIN
+        self.steps = 0
+        self.saturated = 0
+
+    def reset(self) -> None:
+        self.policy.reset()
+        self.steps = self.saturated = 0
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        self.steps += 1
+        if np.any(np.abs(action) >= self.limit):
+            self.saturated += 1
+        return action, state
+
+    @property
+    def fraction(self) -> float:
+        return self.saturated / self.steps if self.steps else math.nan
+
+
+def metrics_row(result: Any, saturated_fraction: float) -> dict[str, Any]:
+    """The metric columns of an :class:`~delta4_env.evaluation.EpisodeResult`."""
+    return {
+        **metric_columns(result.tracking_rmse_deg, result.sync_rmse_deg),
+        "saturated_fraction": float(saturated_fraction),
+        "steps": int(result.steps),
+        "terminated": bool(result.terminated),
+        "termination_reason": result.termination_reason or "",
+        "wall_s": float(result.wall_s),
+    }
+
+
+def run_policy(env: Any, policy: Any, seed: int) -> dict[str, Any]:
+    """One episode of ``policy`` on ``env``: the metric columns of a row."""
+    counter = SaturationCounter(policy)
+    counter.reset()
+    result = run_episode(env, counter, seed=seed)
+    return metrics_row(result, counter.fraction)
+
+
+def run_scenarios(
+    scenarios: list[Scenario],
+    controllers: list[str],
+    trajectory: str,
+    duration: float,
+    backend: str,
+    description: str | None = None,
+    gains: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Every controller on every scenario, one environment per scenario (reset per episode)."""
+    from delta4_env.env import Delta4TrackEnv
+
+    rows = []
+    for scn in scenarios:
+        env = Delta4TrackEnv(
+            trajectory=trajectory,
+            duration=duration,
+            backend=backend,
+            disturbance=scn.disturbances(),
+            description=description,
+        )
+        try:
+            for spec in controllers:
+                t0 = time.perf_counter()
+                policy = make_policy(spec, env.dt, env.description, (gains or {}).get(spec))
+                row = {
+                    "controller": spec,
+                    **scn.as_dict(),
+                    **run_policy(env, policy, scn.episode_seed),
+                }
+                row["wall_s"] = time.perf_counter() - t0
+                rows.append(row)
+        finally:
+            env.close()
+    return rows

@@ -1,0 +1,227 @@
+"""``delta4 train --seeds 0,1,2,3,4``: one Ray Tune trial per seed of a residual RL run.
+
+Each trial calls :func:`agents.training.train` with the base configuration, its own seed and
+its own directory ``OUT/seed_<S>`` (a complete ordinary run: checkpoints, eval.csv, final
+model). A trial gets ``cpus_per_trial`` CPUs (default: the cluster's CPUs shared by the
+concurrent trials): that many env processes (``n_envs``, unless set) and torch threads (Ray
+sets OMP_NUM_THREADS=1 in workers; torch is told explicitly). ``resume`` restores the Ray
+study, and a trial whose seed directory holds a checkpoint continues it (``train(resume=True)``).
+
+Outputs in OUT: ``seeds.csv`` and ``seeds.md`` (each seed's final evaluation on the paper
+circle), ``summary.json`` (mean +- std, the shipped model's figure beside it) and
+``learning_curves.png`` (mean +- std over the seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from delta4_env.app.studies import engine
+
+KIND = "train_seeds"
+#: The shipped model's tracking RMSE on the paper circle (docs/residual-rl.md, seed 0), deg.
+SHIPPED_TRACKING_DEG = 0.0222
+SHIPPED_SYNC_DEG = 0.0227
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0,1,2"`` or ``"0-4"`` -> [0, 1, 2]; ValueError naming --seeds."""
+    seeds: list[int] = []
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if not part:
+                continue
+            lo, sep, hi = part.partition("-")
+            if sep and lo:
+                seeds += list(range(int(lo), int(hi) + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise engine.StudyError(f"--seeds {text!r}: expected integers like 0,1,2 or 0-4") from None
+    if not seeds:
+        raise engine.StudyError(f"--seeds {text!r}: give at least one seed")
+    if len(set(seeds)) != len(seeds):
+        raise engine.StudyError(f"--seeds {text!r}: a seed is listed twice")
+    return seeds
+
+
+def seed_dir(out: str | Path, seed: int) -> Path:
+    return Path(out) / f"seed_{seed}"
+
+
+# ---- the trial (a Ray worker) ---------------------------------------------------------------
+def seed_trial(config: dict[str, Any]) -> dict[str, Any]:
+    """Train one seed (or continue its checkpoint); metrics: its final evaluation."""
+    from agents.config import TrainConfig
+    from agents.training import latest_checkpoint, train
+
+    t0 = time.time()
+    c = config["common"]
+    seed = c["seeds"][int(config["index"])]
+    cpus = max(1, int(c["cpus_per_trial"]))
+    doc = dict(c["base"])
+    doc.update(seed=seed, out=str(seed_dir(c["out"], seed)), progress_bar=False)
+    if doc.get("n_envs") is None:
+        doc["n_envs"] = cpus
+    hyper = dict(doc.get("hyperparameters") or {})
+    hyper["torch_threads"] = cpus
+    doc["hyperparameters"] = hyper
+    cfg = TrainConfig.from_json(doc)
+    import torch
+
+    torch.set_num_threads(cpus)
+    out = Path(cfg.out)
+    resume = (out / "config.json").exists() and latest_checkpoint(out) is not None
+    result = train(cfg, resume=resume, hyperparameter_file=c.get("hyperparameter_file"))
+    last = result.evaluations[-1] if result.evaluations else {}
+    return {
+        "seed": seed,
+        "timesteps": result.timesteps,
+        "train_wall_s": result.wall_s,
+        "tracking_rmse_deg": last.get("tracking_rmse_deg", math.nan),
+        "sync_rmse_deg": last.get("sync_rmse_deg", math.nan),
+        "model": str(result.model_path),
+        "resumed": resume,
+        "trial_wall_s": time.time() - t0,
+        "cpus": cpus,
+        **engine.trial_context(),
+    }
+
+
+# ---- the study (driver) ---------------------------------------------------------------------
+def run_seeds(
+    base: Any,
+    seeds: list[int],
+    out: str | Path,
+    *,
+    address: str | None = None,
+    workers: int | None = None,
+    resume: bool = False,
+    hyperparameter_file: str | None = None,
+    cpus_per_trial: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train ``base`` (an :class:`agents.config.TrainConfig` or its dict) once per seed, as Ray
+    trials; write the summary files into ``out``; return summary.json's content."""
+    from agents.config import TrainConfig
+
+    engine.check_workers(workers)
+    cfg = base if isinstance(base, TrainConfig) else TrainConfig.from_json({"out": "", **base})
+    cfg.validate()
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise engine.StudyError(f"--seeds must be distinct integers, got {seeds}")
+    base_doc = dataclasses.asdict(cfg)
+    base_doc.pop("seed", None)
+    base_doc.pop("out", None)
+    base_doc["command"] = cfg.command
+    out = Path(out)
+    t0 = time.perf_counter()
+    with engine.study_session(out, KIND, resume, address) as cluster:
+        slots = min(workers or len(seeds), len(seeds))
+        cpus = cpus_per_trial or max(1, cluster.cpus // max(1, slots))
+        study = {
+            "base": base_doc,
+            "seeds": seeds,
+            "out": str(out.resolve()),
+            "cpus_per_trial": None if resume else cpus,  # on resume: the stored study's
+            "hyperparameter_file": hyperparameter_file,
+        }
+        stored = engine.prepare(out, KIND, study, resume, cluster)
+        grid = engine.run_grid(
+            KIND, seed_trial, len(stored["seeds"]), stored, out, workers=workers,
+            cpus_per_trial=stored["cpus_per_trial"], resume=resume, progress=progress,
+        )  # fmt: skip
+    if grid.errors:
+        raise engine.StudyError(
+            f"{len(grid.errors)} seed(s) failed (first: {grid.errors[0]}); continue with --resume"
+        )
+    summary = summarize(out, stored, grid, time.perf_counter() - t0)
+    return summary
+
+
+def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -> dict[str, Any]:
+    """seeds.csv, seeds.md, summary.json and learning_curves.png from the seeds' runs."""
+    from agents.training import read_csv
+
+    rows = [grid.metrics[i] for i in sorted(grid.metrics)]
+    curves = {r["seed"]: read_csv(seed_dir(out, r["seed"]) / "eval.csv") for r in rows}
+    tr = np.array([r["tracking_rmse_deg"] for r in rows], dtype=float)
+    sy = np.array([r["sync_rmse_deg"] for r in rows], dtype=float)
+    first_tr = [c[0]["tracking_rmse_deg"] for c in curves.values() if c]
+    keys = ("seed", "tracking_rmse_deg", "sync_rmse_deg", "timesteps", "train_wall_s")
+    doc = {
+        "seeds": [r["seed"] for r in rows],
+        "missing_seeds": [stored["seeds"][i] for i in grid.missing],
+        "tracking_rmse_deg": _mean_std(tr),
+        "sync_rmse_deg": _mean_std(sy),
+        "base_controller_tracking_deg": _f(np.mean(first_tr)) if first_tr else None,
+        "shipped_model": {
+            "tracking_rmse_deg": SHIPPED_TRACKING_DEG,
+            "sync_rmse_deg": SHIPPED_SYNC_DEG,
+        },
+        "per_seed": [
+            {**{k: r[k] for k in keys}, "node_id": r.get("node_id"), "resumed": r.get("resumed")}
+            for r in rows
+        ],
+        "wall_s": round(wall_s, 1),
+        "trials_run": len(grid.ran_here),
+        "cpus_per_trial": stored["cpus_per_trial"],
+        "steps": stored["base"]["steps"],
+    }
+    (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
+    with open(out / "seeds.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(doc["per_seed"][0]) if rows else ["seed"])
+        w.writeheader()
+        w.writerows(doc["per_seed"])
+    (out / "seeds.md").write_text(summary_text(doc))
+    if any(curves.values()):
+        from delta4_env.app.studies import plots
+
+        plots.learning_curves(
+            curves,
+            out / "learning_curves.png",
+            SHIPPED_TRACKING_DEG,
+            f"residual SAC on SSMC, {len(curves)} seeds, {doc['steps']} agent steps, "
+            "evaluation on the paper circle (PyBullet, paper-rig)",
+        )
+    return doc
+
+
+def _mean_std(x: np.ndarray) -> dict[str, float | None]:
+    """Mean and sample std (ddof 1; 0 for one seed)."""
+    return {"mean": _f(np.mean(x)), "std": _f(np.std(x, ddof=1) if x.size > 1 else 0.0)}
+
+
+def _f(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def summary_text(doc: dict[str, Any]) -> str:
+    """The per-seed table and the mean +- std, as Markdown."""
+    lines = [
+        "| seed | tracking RMSE (deg) | sync RMSE (deg) | agent steps | wall (s) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for r in doc["per_seed"]:
+        lines.append(
+            f"| {r['seed']} | {r['tracking_rmse_deg']:.4f} | {r['sync_rmse_deg']:.4f} | "
+            f"{r['timesteps']} | {r['train_wall_s']:.0f} |"
+        )
+    t, s = doc["tracking_rmse_deg"], doc["sync_rmse_deg"]
+    lines += [
+        "",
+        f"mean +- std over {len(doc['per_seed'])} seeds: tracking {t['mean']:.4f} +- "
+        f"{t['std']:.4f} deg, sync {s['mean']:.4f} +- {s['std']:.4f} deg; shipped model "
+        f"(seed 0): tracking {SHIPPED_TRACKING_DEG} deg, sync {SHIPPED_SYNC_DEG} deg",
+    ]
+    return "\n".join(lines) + "\n"
