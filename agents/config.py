@@ -112,7 +112,7 @@ class TrainConfig:
                 backend_class(name)
             except ValueError as exc:
                 raise ConfigError(f"{option}: {exc}") from None
-        from delta4_env.disturbances import preset
+        from delta4_env.presets import preset
 
         try:
             preset(self.disturbance)

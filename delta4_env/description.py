@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env import kinematics
 from delta4_env.checks import read_text
 from delta4_env.errors import DescriptionError
 
@@ -193,8 +194,6 @@ def validate(desc: RobotDescription) -> None:
             f"geometry.lower_arm_length too short to reach: L1 + L2 = {reach:.3f} m "
             f"<= base/platform radius gap {gap:.3f} m"
         )
-    from delta4_env import kinematics  # local import: kinematics depends on this module
-
     try:
         q = kinematics.inverse(desc, np.asarray(desc.home_pose))
     except Exception as exc:

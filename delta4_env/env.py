@@ -28,7 +28,7 @@ import numpy as np
 
 from delta4_env import description as description_mod
 from delta4_env import disturbances as dist_mod
-from delta4_env import kinematics, observation
+from delta4_env import kinematics, observation, presets
 from delta4_env._kernels import (
     FLAG_CLIPPED,
     STATUS_NONFINITE,
@@ -65,7 +65,7 @@ class Delta4Env(CopyByReplay, gym.Env):
         control_hz: float = 1000.0,
         substeps: int = 1,
         backend: str = DEFAULT_BACKEND,
-        disturbance: str | dist_mod.Disturbances = dist_mod.DEFAULT_PRESET,
+        disturbance: str | dist_mod.Disturbances = presets.DEFAULT_PRESET,
         fault: str | dist_mod.ActuatorFault | None = None,
         payload: float | None = None,
         description: RobotDescription | str | None = None,
@@ -117,7 +117,7 @@ class Delta4Env(CopyByReplay, gym.Env):
             self.description = description_mod.load(description)
         self._spec["description"] = self.description  # immutable: no file read for a copy
         self.task: Task = make_task(task, self.description, self.dt, **task_options)
-        base = dist_mod.preset(disturbance)
+        base = presets.preset(disturbance)
         self.disturbances = base.with_fault(fault if fault is not None else base.fault)
         extra = self.task.default_payload if payload is None else payload
         if not (isinstance(extra, int | float) and math.isfinite(extra) and 0 <= extra <= 5):

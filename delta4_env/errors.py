@@ -25,3 +25,22 @@ class PhysicsError(Delta4Error, RuntimeError):
 
 class BackendError(Delta4Error, RuntimeError):
     """A backend could not be created or refused an operation (e.g. a dead serial link)."""
+
+
+class ArgumentError(Delta4Error, ValueError):
+    """A bad value of a named argument of a library call, e.g. ``payload``.
+
+    The message reads ``"<argument> <problem>"`` (``"payload must be a mass in kg within 0..5,
+    got 7"``), naming the parameter as the library spells it, never a command-line flag. A
+    front end shows the same problem under its own name for the argument: the CLI maps
+    ``argument`` to the option whose ``dest`` it is (``--payload``) with :meth:`renamed`.
+    """
+
+    def __init__(self, argument: str, problem: str) -> None:
+        self.argument = argument
+        self.problem = problem
+        super().__init__(self.renamed(argument))
+
+    def renamed(self, name: str) -> str:
+        """The message with the argument called ``name`` (e.g. its CLI flag)."""
+        return f"{name}{'' if self.problem.startswith(':') else ' '}{self.problem}"

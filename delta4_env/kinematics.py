@@ -14,12 +14,27 @@ Every function accepts arrays with any leading batch shape: x (..., 4), q (..., 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from delta4_env.description import RobotDescription
 from delta4_env.errors import KinematicsError, UnreachablePoseError
+
+
+class RobotDescription(Protocol):
+    """What kinematics reads of a :class:`delta4_env.description.RobotDescription` (which
+    validates itself with :func:`inverse`: this module sits below it)."""
+
+    base_points: np.ndarray
+    radial: np.ndarray
+    half_sign: tuple[float, ...]
+    home_pose: tuple[float, ...]
+    upper_arm_length: float
+    lower_arm_length: float
+    platform_radius: float
+    slide_limit: float
+    theta_lever: float
+
 
 _Z = np.array([0.0, 0.0, 1.0])
 _Y = np.array([0.0, 1.0, 0.0])

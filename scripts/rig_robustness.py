@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from delta4_env import disturbances
+from delta4_env import disturbances, presets
 from delta4_env.app.episodes import single as episodes
 from delta4_env.env import Delta4TrackEnv
 
@@ -30,7 +30,7 @@ def conditions(base: disturbances.Disturbances) -> dict[str, disturbances.Distur
 
 def main(names: list[str]) -> None:
     for name in names or ["paper-rig", "paper-rig-calibrated"]:
-        for cond, dist in conditions(disturbances.preset(name)).items():
+        for cond, dist in conditions(presets.preset(name)).items():
             env = Delta4TrackEnv(disturbance=dist)
             try:
                 for c in CONTROLLERS:

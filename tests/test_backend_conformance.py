@@ -23,7 +23,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from delta4_env import description, disturbances, kinematics
+from delta4_env import description, kinematics, presets
 from delta4_env.backends import BACKENDS, Backend, ExternalForce, PlantConfig, make_backend
 from delta4_env.backends.registry import backend_class
 from delta4_env.env import Delta4TrackEnv
@@ -295,6 +295,6 @@ def test_a_plant_change_at_reset_reaches_the_paper_rig_draws() -> None:
         phases1 = env.backend.plant.ripple_phase
         assert phases0 != phases1
         assert env.backend.plant is not env.plant  # the episode's plant, not the template
-        assert disturbances.PAPER_RIG.ripple_phase is None
+        assert presets.PAPER_RIG.ripple_phase is None
     finally:
         env.close()

@@ -25,7 +25,7 @@ from delta4_env.env import Delta4TrackEnv
 from delta4_env.errors import BackendError
 
 DESC = description.load()
-PLANT = disturbances.make_plant(DESC, "none")
+PLANT = disturbances.make_plant(DESC, disturbances.Disturbances())
 HOME = np.asarray(DESC.home_pose, dtype=float)
 Q_HOME = kinematics.inverse(DESC, HOME)
 POSES = np.array(
@@ -292,7 +292,10 @@ def test_f_constraint_max_force_keeps_the_loops_closed(backend):
 
 def test_g_two_descriptions_in_one_process_give_two_models():
     longer = DESC.with_changes(upper_arm_length=DESC.upper_arm_length + 0.01)
-    backends = [PyBulletBackend(disturbances.make_plant(d, "none")) for d in (DESC, longer, DESC)]
+    backends = [
+        PyBulletBackend(disturbances.make_plant(d, disturbances.Disturbances()))
+        for d in (DESC, longer, DESC)
+    ]
     try:
         elbows = []
         for be, desc in zip(backends, (DESC, longer, DESC), strict=True):

@@ -123,7 +123,7 @@ def test_the_named_calibrated_preset_is_the_shipped_rig_file():
     is the disturbance set of delta4_env/data/rig-calibrated.toml, to its 6 digits."""
     from importlib.resources import files
 
-    from delta4_env.disturbances import preset
+    from delta4_env.presets import preset
 
     rig = RigModel.from_toml(files("delta4_env") / "data" / "rig-calibrated.toml")
     assert rig.description(DESC) == DESC  # the rated mapping is the description's own
@@ -141,7 +141,7 @@ def test_a_rig_file_is_a_disturbance_preset_on_the_command_line(tmp_path):
     whose mapping is not the description's (datasheet) is refused, naming both mappings."""
     from importlib.resources import files
 
-    from delta4_env.disturbances import preset
+    from delta4_env.presets import preset
 
     path = str(files("delta4_env") / "data" / "rig-calibrated.toml")
     assert (

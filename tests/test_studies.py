@@ -58,7 +58,7 @@ def test_scenarios_are_reproducible_within_their_ranges_and_prefix_stable():
 
 
 def test_a_scenario_scales_paper_rig_and_carries_its_fault_and_push():
-    from delta4_env.disturbances import PAPER_RIG
+    from delta4_env.presets import PAPER_RIG
 
     s = scenarios.draw(0, 3, 10.0)
     d = s.disturbances()

@@ -34,6 +34,7 @@ from agents.training.run_dir import (
     save_model,
     truncate_csv,
 )
+from delta4_env.checks import check_out_dir
 
 log = logging.getLogger(__name__)
 
@@ -97,12 +98,7 @@ def _probe(config: TrainConfig) -> None:
 
 
 def _check_out(out: Path) -> None:
-    from delta4_env.cli.common import check_out_dir
-
-    try:
-        check_out_dir(out, "--out")
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+    check_out_dir(out, "out")
 
 
 @contextlib.contextmanager

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env import presets
 from delta4_env.evaluation import EpisodeResult
 
 #: The controllers of the paper's tables, with the names they are registered under.
@@ -46,13 +47,13 @@ class Task:
 
 def run_task(task: Task) -> tuple[Task, EpisodeResult]:
     """Run one task in this process (the pool's worker function)."""
-    from delta4_env.cli.common import make_policy
+    import baselines
     from delta4_env.env import Delta4TrackEnv
     from delta4_env.evaluation import run_episode
 
     env = Delta4TrackEnv(**task.env)
     try:
-        policy = make_policy(task.controller, env, task.gains)
+        policy = baselines.make_from_spec(task.controller, env.dt, env.description, task.gains)
         return task, run_episode(env, policy, seed=task.seed, record=task.record)
     finally:
         env.close()
@@ -93,9 +94,7 @@ def plan(
             for label, spec in robust
         ]
     if payload:
-        from delta4_env import disturbances as dist_mod
-
-        heavy = dist_mod.preset(disturbance).with_payload(payload)
+        heavy = presets.preset(disturbance).with_payload(payload)
         tasks += [
             Task(
                 f"payload +{payload:g} kg",

@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from delta4_env import disturbances as dist_mod
+from delta4_env import presets
 from delta4_env.app import benchmark as bench
 from delta4_env.evaluation import PAIRS
 
@@ -36,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=3, help="seeds per controller (default 3)")
     p.add_argument(
         "--disturbance",
-        default=dist_mod.DEFAULT_PRESET,
+        default=presets.DEFAULT_PRESET,
         help="disturbance preset (default %(default)s)",
     )
     p.add_argument(
@@ -186,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     workers = common.check_workers(args.workers)
     common.check_duration(args.duration)
     common.check_number(args.payload, "--payload", 0.0, 5.0, unit="kg")
-    dist_mod.preset(args.disturbance)
+    presets.preset(args.disturbance)
     fault = None if str(args.fault).lower() == "none" else args.fault
     if fault is not None:
         try:

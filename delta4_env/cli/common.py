@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from delta4_env import checks, presets
 from delta4_env import disturbances as dist_mod
 from delta4_env.backends import DEFAULT_BACKEND
-from delta4_env.checks import check_int, check_number, read_text
+from delta4_env.checks import check_int, check_number
 
 
 def controller_names() -> tuple[str, ...]:
@@ -70,8 +70,8 @@ def add_env_arguments(
         )
     parser.add_argument(
         "--disturbance",
-        default=dist_mod.DEFAULT_PRESET,
-        help=f"disturbance preset: {', '.join(dist_mod.PRESETS)}, or a rig file "
+        default=presets.DEFAULT_PRESET,
+        help=f"disturbance preset: {', '.join(presets.PRESETS)}, or a rig file "
         "(DIR/preset.toml of delta4 calibrate) (default %(default)s)",
     )
     parser.add_argument(
@@ -145,34 +145,14 @@ def check_workers(value: Any, option: str = "--workers") -> int | None:
     )
 
 
-def check_out_dir(path: Any, option: str = "--out") -> Path:
-    """A directory that is, or can be, created and written: refused (nothing created) when it
-    is an existing file, lies under a file, or its nearest existing parent is not writable."""
-    if not isinstance(path, str | os.PathLike) or not str(path).strip():
-        raise ValueError(f"{option} must be a directory path, got {path!r}")
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"{option} {p}: exists and is not a directory")
-    parent = p
-    while not parent.exists():
-        if parent.parent == parent:
-            break
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"{option} {p}: {parent} is a file, not a directory")
-    try:  # os.access says yes to root on a read-only file system: try it
-        tempfile.TemporaryDirectory(dir=parent, prefix=".delta4-probe-").cleanup()
-    except OSError as exc:
-        raise ValueError(
-            f"{option} {p}: cannot write in {parent} ({exc.strerror or exc})"
-        ) from None
-    return p
+def check_out_dir(path: Any, option: str = "out") -> Path:
+    """:func:`delta4_env.checks.check_out_dir` (its message names the flag of ``option``)."""
+    return checks.check_out_dir(path, option)
 
 
 def check_text_file(path: Any, option: str, what: str = "file") -> Path:
-    """An existing, readable UTF-8 text file (a gains or description file), else ValueError."""
-    read_text(path, f"{option}: {what}")
-    return Path(path)
+    """:func:`delta4_env.checks.check_text_file`."""
+    return checks.check_text_file(path, option, what)
 
 
 def check_backend(spec: Any, option: str = "--backend") -> str:

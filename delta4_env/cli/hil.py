@@ -50,12 +50,11 @@ def make_plant_config(
     nominal = nominal or description_mod.load()
     if not disturbance:
         return PlantConfig(description=nominal)
+    from delta4_env.disturbances import make_plant
+    from delta4_env.presets import preset
+
     try:
-        from delta4_env.disturbances import make_plant
-    except ImportError as exc:
-        raise ValueError(f"disturbance presets are not available in this build ({exc})") from None
-    try:
-        return make_plant(nominal, disturbance)
+        return make_plant(nominal, preset(disturbance))
     except ValueError as exc:
         raise ValueError(f"--disturbance: {exc}") from None
 
@@ -65,7 +64,7 @@ def encoder_counts_per_rev(disturbance: str | None) -> int | None:
     resolution): the rig's own sensors, since a real backend gets no simulated sensor model."""
     if not disturbance:
         return None
-    from delta4_env.disturbances import preset
+    from delta4_env.presets import preset
 
     dist = preset(disturbance)
     return dist.encoder_counts_per_rev if dist.quantize_encoder else None

@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from delta4_env.errors import Delta4Error
+from delta4_env.errors import ArgumentError, Delta4Error
 
 SUBCOMMANDS = (
     "benchmark", "evaluate", "perf", "train", "hil", "robustness", "tune", "calibrate",
@@ -47,10 +47,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def flag_names(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """Each option's ``dest`` -> its long flag (``payload`` -> ``--payload``), over every
+    subcommand's parser: how a library :class:`ArgumentError` is told in the CLI's words."""
+    names: dict[str, str] = {}
+    stack = [parser]
+    while stack:
+        p = stack.pop()
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                stack.extend(action.choices.values())
+            elif action.option_strings:
+                names.setdefault(action.dest, max(action.option_strings, key=len))
+    return names
+
+
+def user_message(exc: BaseException, parser: argparse.ArgumentParser) -> str:
+    """One line for a user's mistake; an :class:`ArgumentError` names the flag, not the
+    library's parameter."""
+    if isinstance(exc, ArgumentError):
+        flag = flag_names(parser).get(exc.argument)
+        if flag is not None:
+            return one_line(exc.renamed(flag))
+    return one_line(exc)
+
+
 def _os_message(exc: OSError) -> str:
     where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
     what = exc.strerror or str(exc)
     return f"{where}: {what}" if where else what
+
+
+def _command_parser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
+    """The subparser of ``command`` (its flags are the ones a message may name)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(command, parser)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         print("delta4: interrupted", file=sys.stderr)
         return 130
     except (Delta4Error, ValueError) as exc:
-        print(f"{prefix} {one_line(exc)}", file=sys.stderr)
+        print(
+            f"{prefix} {user_message(exc, _command_parser(parser, args.command))}", file=sys.stderr
+        )
         return 2
     except OSError as exc:  # a file that cannot be read or written (FileNotFoundError, ...)
         print(f"{prefix} {one_line(_os_message(exc))}", file=sys.stderr)

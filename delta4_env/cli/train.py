@@ -21,7 +21,7 @@ import os
 import shlex
 import sys
 
-from delta4_env import disturbances as dist_mod
+from delta4_env import presets
 from delta4_env.backends import DEFAULT_BACKEND
 
 
@@ -82,7 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--disturbance",
-        default=dist_mod.DEFAULT_PRESET,
+        default=presets.DEFAULT_PRESET,
         help="disturbance preset (default %(default)s)",
     )
     p.add_argument(
@@ -183,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
 
     desc = description_mod.load(args.description)  # a bad file fails here, named
     baselines.make(args.base, description=desc)  # an unknown base fails here, with the names
-    dist_mod.preset(args.disturbance)
+    presets.preset(args.disturbance)
     resolve(args.trajectory)  # an unknown trajectory fails before any process starts
     if args.seeds is not None:
         from delta4_env.app.studies.multiseed import parse_seeds, run_seeds, summary_text

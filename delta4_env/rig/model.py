@@ -8,7 +8,7 @@ takes: a robot description (the command mapping, which the controllers also read
 :class:`~delta4_env.disturbances.Disturbances` set (the plant's masses as a relative error of
 the description's and a tool as payload, friction, ripple, encoder, drive chain), so the same
 rig runs on PyBullet, MuJoCo and the analytic model alike, and every part of it but the mapping
-is an ordinary disturbance preset (:func:`delta4_env.disturbances.preset`).
+is an ordinary disturbance preset (:func:`delta4_env.presets.preset`).
 """
 
 from __future__ import annotations

@@ -221,7 +221,7 @@ class PresetRig:
     mapping, the preset's disturbances (e.g. to score ``paper-rig`` against the paper)."""
 
     def __init__(self, preset: Any) -> None:
-        from delta4_env.disturbances import preset as resolve
+        from delta4_env.presets import preset as resolve
 
         self.dist = resolve(preset)
 

@@ -133,9 +133,9 @@ def config_struct(cfg: McuConfig) -> Config:
 def config_header(description_path: str | None = None, control_dt: float = 1e-3) -> str:
     """``d4_rig_config.h`` for the STM32 image: the constants of ``McuConfig.from_description``
     (the numbers live in robot.toml), the encoder timers at the paper-rig model's resolution
-    (``disturbances.PAPER_RIG.encoder_counts_per_rev``: the drives' pulse output, x4)."""
+    (``presets.PAPER_RIG.encoder_counts_per_rev``: the drives' pulse output, x4)."""
     from delta4_env import description
-    from delta4_env.disturbances import PAPER_RIG
+    from delta4_env.presets import PAPER_RIG
 
     desc = description.load(description_path) if description_path else description.load()
     mcu = McuConfig.from_description(

@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from delta4_env.backends.base import ExternalForce
-from delta4_env.disturbances import PAPER_RIG, ActuatorFault, Disturbances
+from delta4_env.disturbances import ActuatorFault, Disturbances
+from delta4_env.presets import PAPER_RIG
 
 #: Ranges of the distribution (the table above), SI units.
 PAYLOAD_KG = (0.0, 0.15)

@@ -15,6 +15,7 @@ from delta4_env._numba_cache import guard
 from delta4_env.backends.base import Backend, Episode, PlantConfig
 from delta4_env.backends.mujoco._gap import closure_gap_qpos
 from delta4_env.backends.mujoco.mjcf import model_xml
+from delta4_env.backends.mujoco.render import Frames
 from delta4_env.backends.pybullet.urdf import ROD_SIDES
 from delta4_env.errors import BackendError, PhysicsError
 from delta4_env.friction import joint_loss
@@ -110,7 +111,7 @@ class MuJoCoBackend(Backend):
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
         self.integrator = integrator
         self.physics_dt = self.control_dt / substeps
-        self._renderer = None
+        self._frames = Frames()
         self._closed = False
         self._built_for = None
         self._build()
@@ -127,7 +128,7 @@ class MuJoCoBackend(Backend):
             raise BackendError(f"MuJoCo refused the generated model: {exc}") from None
         self.data = mujoco.MjData(self.model)
         self._built_for = desc
-        self._close_renderer()
+        self._frames.close()
         m, d = self.model, self.data
         assert m.nq == _SLIDE_QPOS + 1 and m.nv == _SLIDE_DOF + 1, (m.nq, m.nv)
         self._half_a = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "half_a")
@@ -329,16 +330,8 @@ class MuJoCoBackend(Backend):
         """RGB image through MuJoCo's offscreen renderer (EGL or OSMesa headless), with the
         reference path painted over it in red."""
         self._require()
-        from delta4_env.backends.mujoco.render import render
-
-        return render(self, width, height, path_points)
-
-    def _close_renderer(self) -> None:
-        if self._renderer is not None:
-            try:
-                self._renderer.close()
-            finally:
-                self._renderer = None
+        home = self.description.home_pose
+        return self._frames.frame(self.model, self.data, home, width, height, path_points)
 
     def open_viewer(self, path_points: np.ndarray | None) -> None:
         raise BackendError(
@@ -349,4 +342,4 @@ class MuJoCoBackend(Backend):
         if not self._closed:
             self._closed = True
             self._is_reset = False
-            self._close_renderer()
+            self._frames.close()

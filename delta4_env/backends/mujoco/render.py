@@ -15,7 +15,7 @@ import contextlib
 import importlib
 import os
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -23,9 +23,6 @@ import numpy as np
 from delta4_env.backends.base import display_available
 from delta4_env.backends.overlay import paint_path
 from delta4_env.errors import BackendError
-
-if TYPE_CHECKING:
-    from delta4_env.backends.mujoco.backend import MuJoCoBackend
 
 #: Camera: looking at the workspace from the side and above (the PyBullet backend's view).
 LOOKAT_SCALE = (1.0, 1.0, 0.6)
@@ -115,30 +112,50 @@ class Offscreen:
             self._gl.free()
 
 
-def _camera(backend: MuJoCoBackend) -> mujoco.MjvCamera:
+def _camera(home_pose: tuple[float, ...]) -> mujoco.MjvCamera:
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = np.asarray(backend.description.home_pose[:3]) * LOOKAT_SCALE
+    cam.lookat[:] = np.asarray(home_pose[:3]) * LOOKAT_SCALE
     cam.distance, cam.azimuth, cam.elevation = DISTANCE, AZIMUTH, ELEVATION
     return cam
 
 
-def render(
-    backend: MuJoCoBackend, width: int, height: int, path_points: np.ndarray | None
-) -> np.ndarray:
-    """An RGB image (height, width, 3) uint8 of the robot, its base and the reference path."""
-    if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
-        raise ValueError(f"render size must be positive integers, got {width}x{height}")
-    r = backend._renderer
-    if r is None or (r.width, r.height) != (width, height):
-        backend._close_renderer()
-        r = backend._renderer = Offscreen(backend.model, width, height)
-    m, d = backend.model, backend.data
-    mujoco.mj_kinematics(m, d)  # the frames of the current qpos (mj_step leaves the last ones)
-    mujoco.mj_camlight(m, d)
-    rgb = r.render(m, d, _camera(backend))
-    height, width = rgb.shape[:2]
-    return paint_path(rgb, path_points, _projection(r.scene.camera[0], width, height))
+class Frames:
+    """A backend's frames: one offscreen context, made at the first frame and again when the
+    size changes; :meth:`close` frees it."""
+
+    def __init__(self) -> None:
+        self._offscreen: Offscreen | None = None
+
+    def frame(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        home_pose: tuple[float, ...],
+        width: int,
+        height: int,
+        path_points: np.ndarray | None,
+    ) -> np.ndarray:
+        """An RGB image (height, width, 3) uint8 of the robot, its base and the reference
+        path (painted in red)."""
+        if not (isinstance(width, int) and isinstance(height, int) and width > 0 and height > 0):
+            raise ValueError(f"render size must be positive integers, got {width}x{height}")
+        r = self._offscreen
+        if r is None or (r.width, r.height) != (width, height):
+            self.close()
+            r = self._offscreen = Offscreen(model, width, height)
+        mujoco.mj_kinematics(model, data)  # the frames of the current qpos (mj_step: the last)
+        mujoco.mj_camlight(model, data)
+        rgb = r.render(model, data, _camera(home_pose))
+        height, width = rgb.shape[:2]
+        return paint_path(rgb, path_points, _projection(r.scene.camera[0], width, height))
+
+    def close(self) -> None:
+        if self._offscreen is not None:
+            try:
+                self._offscreen.close()
+            finally:
+                self._offscreen = None
 
 
 def _projection(cam, width: int, height: int):
