@@ -34,7 +34,7 @@ OWN_KEYS = (
     "horizon_s",  # discount horizon in seconds: gamma = exp(-agent_dt / horizon_s)
     "tracking_weight",  # env reward weight of |e|^2 (deg^2) in training (default 1)
     "sync_weight",  # env reward weight of |eps|^2 (deg^2) in training (default 1)
-    "reward_scale",  # training reward = reward_scale * mean inner-step env reward (deg^2)
+    "reward_scale",  # training reward = -reward_scale * mean inner-step task cost (deg^2)
     "reward_clip",  # ... clipped below at -reward_clip
     "residual_rate_weight",  # training cost of |r_t - r_(t-1)|^2 (residual units)
     "init_log_std",  # SAC: log-std layer bias at start (its weights are zeroed)

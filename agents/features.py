@@ -33,7 +33,8 @@ GROUPS: tuple[str, ...] = ("e", "e_dot", "eps", "q_ref", "dq_ref", "ddq_ref")
 REFERENCE: tuple[str, ...] = ("q_ref", "dq_ref", "ddq_ref")
 SIZE = 4 * len(GROUPS)
 BOUND = 10.0
-#: Bumped whenever the map changes: a model trained on another version is refused.
+#: Bumped whenever the map changes: a model trained on another version is refused. (The env's
+#: observation of e and eps moved from rad to degrees; the features are the same numbers.)
 VERSION = 1
 
 DEG = math.degrees(1.0)
@@ -77,10 +78,10 @@ class ResidualFeatures:
             i = GROUPS.index(group)
             return slice(4 * i, 4 * i + 4)
 
-        A[rows("e"), obs_layout.E] = eye * DEG * 10.0
+        A[rows("e"), obs_layout.E] = eye * 10.0  # the env observes e and eps in degrees
         A[rows("e_dot"), obs_layout.DQ_REF] = eye * DEG / 100.0
         A[rows("e_dot"), obs_layout.DQ] = -eye * DEG / 100.0
-        A[rows("eps"), obs_layout.EPS] = eye * DEG * 10.0
+        A[rows("eps"), obs_layout.EPS] = eye * 10.0
         A[rows("q_ref"), obs_layout.Q_REF] = np.diag(1.0 / half)
         b[rows("q_ref")] = -mid / half
         A[rows("dq_ref"), obs_layout.DQ_REF] = eye / 0.5

@@ -262,14 +262,20 @@ class ResidualPolicy:
     ) -> ResidualPolicy:
         """From ``NAME.zip`` + ``NAME.json``; ResidualModelError (one line) if unusable.
 
-        ``overrides``: ``alpha`` or ``rate_divider`` to replace the trained values.
+        ``overrides``: ``alpha`` or ``rate_divider`` to replace the trained values;
+        ``action_torque``: the env's authority (N*m per unit action, default the drive's
+        command full scale). A model trained under another authority keeps its residual's
+        torque (alpha scaled by the ratio) and its sum is clipped at the env's authority, as
+        the MCU clamps it; a model without the field was trained under the drives' peak
+        torque (before the authority was the rig's).
         """
         from delta4_env.description import load as load_description
 
-        unknown = set(overrides) - {"alpha", "rate_divider"}
+        unknown = set(overrides) - {"alpha", "rate_divider", "action_torque"}
         if unknown:
             raise TypeError(f"unknown residual option(s): {', '.join(sorted(unknown))}")
         description = load_description() if description is None else description
+        torque = overrides.get("action_torque") or description.command_full_scale_torque
         meta = read_metadata(path)
         raw_hz = meta.get("control_hz", 1000.0)
         try:
@@ -294,11 +300,13 @@ class ResidualPolicy:
         import baselines
 
         base_name = str(meta["base"])
+        extra = {} if torque == description.command_full_scale_torque else {"action_torque": torque}
         try:
-            base = baselines.make(base_name, dt=dt, description=description)
+            base = baselines.make(base_name, dt=dt, description=description, **extra)
         except ValueError as exc:
             raise ResidualModelError(path, f"base controller: {exc}") from None
-        alpha = overrides.get("alpha", meta["alpha"])
+        trained = trained_authority(meta, description)
+        alpha = overrides.get("alpha", meta["alpha"] * trained / torque)
         k = overrides.get("rate_divider", meta["rate_divider"])
         try:
             policy = cls(base, actor, alpha, k, description, meta, features=groups)
@@ -307,6 +315,15 @@ class ResidualPolicy:
         if base_name != "ssmc":
             policy.display_name = f"{base_name.upper()}+RL"
         return policy
+
+
+def trained_authority(meta: dict[str, Any], description: RobotDescription) -> float:
+    """N*m per unit action the model was trained under: its metadata's ``authority``, or the
+    drives' peak torque for a model from before the authority was recorded."""
+    auth = meta.get("authority")
+    if isinstance(auth, dict) and isinstance(auth.get("torque_nm"), int | float):
+        return float(auth["torque_nm"])
+    return float(description.peak_torque)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:

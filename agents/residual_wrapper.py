@@ -6,7 +6,8 @@ residual r in [-1, 1]^4; for the next ``rate_divider`` (K) inner steps the env r
     applied = clip(base(obs_k) + alpha * r, -1, 1)
 
 where the base controller runs every inner step on the current observation. The wrapper's
-reward is the sum of the K inner rewards; its observation is the scaled state of
+reward is the sum of the K inner rewards (``info["inner_cost"]``: the sum of their costs x,
+r = 1 / (1 + x), for a learner's own reward); its observation is the scaled state of
 :mod:`agents.features` (the residual does not see the base action). ``reset()`` resets the
 base controller's state (integrals) with the episode. With r = 0 the trajectory is the base
 controller's, bit for bit.
@@ -59,8 +60,7 @@ def make_base(base: Any, env: gym.Env) -> Any:
     if isinstance(base, str):
         import baselines
 
-        base_env = core(env)
-        return baselines.make(base, dt=base_env.dt, description=base_env.description)
+        return baselines.for_env(base, env)
     if not (hasattr(base, "predict") and hasattr(base, "reset")):
         raise ValueError(
             f"base must be a controller name or a policy with predict/reset, got {base!r}"
@@ -120,6 +120,7 @@ class ResidualWrapper(gym.Wrapper):
         residual_clipped = bool(np.any(residual != r))
         offset = residual_offset(self.alpha, residual)
         total = 0.0
+        cost = 0.0
         applied_clipped = False
         terminated = truncated = False
         info: dict[str, Any] = {}
@@ -132,6 +133,7 @@ class ResidualWrapper(gym.Wrapper):
             obs, reward, terminated, truncated, info = self.env.step(applied)
             self._obs = obs
             total += float(reward)
+            cost += 1.0 / reward - 1.0 if reward > 0 else math.inf
             if terminated or truncated:
                 break
         info = dict(info)
@@ -142,5 +144,6 @@ class ResidualWrapper(gym.Wrapper):
             applied_action=applied,
             applied_clipped=applied_clipped,
             inner_steps=inner,
+            inner_cost=cost,
         )
         return self.features(self._obs), total, terminated, truncated, info

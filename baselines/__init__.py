@@ -21,6 +21,7 @@ from baselines.pid import PID, SPID
 from baselines.registry import (
     CONTROLLERS,
     display_name,
+    for_env,
     make,
     make_from_spec,
     names,
@@ -50,6 +51,7 @@ __all__ = [
     "SPIDGains",
     "SSMCGains",
     "display_name",
+    "for_env",
     "make",
     "make_from_spec",
     "names",

@@ -91,9 +91,10 @@ def u_to_action(
 ) -> np.ndarray:
     """Env action from a command in volts: float32 clip(u / full_scale_volts, -1, 1) * fraction.
 
-    The env's action is normalized torque (action * peak_torque N*m). The drive's analog input
-    saturates at +-full scale volts, which commands ``full_scale_fraction`` of the peak torque
-    (description: command_full_scale_torque / peak_torque; README, "Units of Table 1").
+    The env's action is normalized torque (action * the env's authority, N*m). The drive's
+    analog input saturates at +-full scale volts, which commands ``command_full_scale_torque``:
+    ``full_scale_fraction`` of the authority (1 under the rig's own, the default; 1.3 / 3.8
+    under the ``peak`` what-if; :mod:`delta4_env.authority`, README "Units of Table 1").
     """
     if not (math.isfinite(full_scale_volts) and full_scale_volts > 0):
         raise ValueError(f"full_scale_volts must be > 0, got {full_scale_volts!r}")
@@ -130,7 +131,9 @@ class Controller(ABC):
 
     Parameters: ``source`` (the error source), ``dt`` (nominal control period in s: the step of
     :meth:`predict` and the time unit of ``derivative_time_unit="sample"``), ``description``
-    (robot description for the volts full scale; ``None`` loads the shipped one).
+    (robot description for the volts full scale; ``None`` loads the shipped one),
+    ``action_torque`` (N*m per unit of the env's action: the env's authority, default the
+    drive's command full scale, under which 8 V is an action of 1).
     """
 
     name: ClassVar[str]
@@ -145,6 +148,7 @@ class Controller(ABC):
         dt: float = 1e-3,
         description: RobotDescription | None = None,
         derivative_time_unit: TimeUnit = "second",
+        action_torque: float | None = None,
     ) -> None:
         if derivative_time_unit not in TIME_UNITS:
             raise ValueError(
@@ -157,9 +161,15 @@ class Controller(ABC):
         self.dt = check_dt(dt)
         self.description = load() if description is None else description
         self.full_scale_volts = float(self.description.command_full_scale_volts)
-        self.full_scale_fraction = float(
-            self.description.command_full_scale_torque / self.description.peak_torque
-        )
+        full = float(self.description.command_full_scale_torque)
+        torque = full if action_torque is None else float(action_torque)
+        if not (math.isfinite(torque) and torque >= full):
+            raise ValueError(
+                f"action_torque must be at least the command full scale ({full:g} N*m), "
+                f"got {action_torque!r}"
+            )
+        self.action_torque = torque
+        self.full_scale_fraction = full / torque
         self.derivative_time_unit: TimeUnit = derivative_time_unit
         self._state: dict[str, np.ndarray] = self._zero_state(1)
 
@@ -271,29 +281,29 @@ class Controller(ABC):
         """stable-baselines3 predictor: env observation(s) -> (action, state).
 
         ``observation``: float vector (28,) or batch (n, 28), layout of
-        :mod:`delta4_env.observation`. ``episode_start`` (bool (n,)): rows to reset before
-        computing; a batch size different from the stored state's starts from zero state.
-        Advances the integrals by the construction ``dt``. Returns float32 actions
-        (4,) or (n, 4) and ``state`` unchanged (these laws keep their state internally;
-        ``deterministic`` is irrelevant, they are deterministic).
+        :mod:`delta4_env.observation` (a task's extras after the 28 are ignored).
+        ``episode_start`` (bool (n,)): rows to reset before computing; a batch size
+        different from the stored state's starts from zero state. Advances the integrals by the
+        construction ``dt``. Returns float32 actions (4,) or (n, 4) and ``state`` unchanged
+        (these laws keep their state internally; ``deterministic`` is irrelevant, they are
+        deterministic).
         """
         fast = self._fast
-        if (
-            fast is not None
-            and type(observation) is np.ndarray
-            and observation.shape == (obs_layout.SIZE,)
-            and observation.dtype.kind == "f"
-        ):
-            return self._predict_one(observation, episode_start), state
+        if fast is not None and type(observation) is np.ndarray and observation.dtype.kind == "f":
+            if observation.shape == (obs_layout.SIZE,):
+                return self._predict_one(observation, episode_start), state
+            if observation.ndim == 1 and observation.shape[0] > obs_layout.SIZE:  # + extras
+                return self._predict_one(observation[: obs_layout.SIZE], episode_start), state
         try:
             obs = np.asarray(observation, dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"observation must be numeric, got {observation!r}") from None
-        if obs.ndim not in (1, 2) or obs.shape[-1] != obs_layout.SIZE or obs.size == 0:
+        if obs.ndim not in (1, 2) or obs.shape[-1] < obs_layout.SIZE or obs.size == 0:
             raise ValueError(
-                f"observation must have shape ({obs_layout.SIZE},) or (n, {obs_layout.SIZE}), "
-                f"got {obs.shape}"
+                f"observation must have shape ({obs_layout.SIZE},) or (n, {obs_layout.SIZE}) "
+                f"(a task's extras after them), got {obs.shape}"
             )
+        obs = obs[..., : obs_layout.SIZE]
         if not np.isfinite(obs).all():
             raise ValueError("observation must be finite")
         single = obs.ndim == 1

@@ -41,8 +41,9 @@ class CTC(Controller):
         natural_frequency: float = 150.0,
         damping: float = 1.0,
         model_error: float = 0.0,
+        action_torque: float | None = None,
     ) -> None:
-        super().__init__(PlainErrors(), dt=dt, description=description)
+        super().__init__(PlainErrors(), dt=dt, description=description, action_torque=action_torque)
         for label, value in (("natural_frequency", natural_frequency), ("damping", damping)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"CTC {label} must be > 0, got {value!r}")

@@ -44,6 +44,7 @@ class PID(Controller):
         dt: float = 1e-3,
         description: RobotDescription | None = None,
         derivative_time_unit: TimeUnit = "second",
+        action_torque: float | None = None,
         **overrides: Any,
     ) -> None:
         self.gains = resolve(self.gains_type, self.name, gains, overrides, type(self).__name__)
@@ -55,6 +56,7 @@ class PID(Controller):
             dt=dt,
             description=description,
             derivative_time_unit=derivative_time_unit,
+            action_torque=action_torque,
         )
 
     def _law(

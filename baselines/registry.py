@@ -16,6 +16,8 @@ from typing import Any
 
 from baselines.controller import Policy
 from delta4_env.description import RobotDescription
+from delta4_env.description import load as load_description
+from delta4_env.evaluation import core
 from delta4_env.plugins import Registry
 
 Factory = Callable[..., Policy]
@@ -102,15 +104,29 @@ def make_from_spec(
     dt: float = 1e-3,
     description: RobotDescription | None = None,
     gains: Any = None,
+    action_torque: float | None = None,
 ) -> Policy:
     """A controller by CLI spec: ``NAME`` or ``NAME:ARG`` (ARG is passed as ``path``, e.g.
-    ``residual:MODEL.zip``); ``gains`` an object or a gains.toml path (see :func:`make`).
+    ``residual:MODEL.zip``); ``gains`` an object or a gains.toml path (see :func:`make`);
+    ``action_torque`` the env's authority (N*m per unit action; passed on only when it is not
+    the drive's command full scale, the default of every controller).
     An option the controller does not take (``pid:ARG``) is a ValueError naming the spec."""
     name, _, arg = str(spec).partition(":")
     options: dict[str, Any] = {"path": arg} if arg else {}
     if gains is not None:
         options["gains"] = gains
+    full = (description or load_description()).command_full_scale_torque
+    if action_torque is not None and action_torque != full:
+        options["action_torque"] = action_torque
     try:
         return make(name, dt=dt, description=description, **options)
     except TypeError as exc:
         raise ValueError(f"controller {spec!r}: {exc}") from None
+
+
+def for_env(spec: str, env: Any, gains: Any = None) -> Policy:
+    """A controller by spec for ``env`` (a delta4 env, wrapped or not): its agent step, its
+    robot description and its torque authority (:func:`make_from_spec`)."""
+    base = core(env)
+    torque = getattr(base, "action_torque", None)
+    return make_from_spec(spec, base.dt, base.description, gains, action_torque=torque)

@@ -54,6 +54,7 @@ class SMC(Controller):
         description: RobotDescription | None = None,
         derivative_time_unit: TimeUnit = "sample",
         boundary_layer: float | None = None,
+        action_torque: float | None = None,
         **overrides: Any,
     ) -> None:
         self.gains = resolve(self.gains_type, self.name, gains, overrides, type(self).__name__)
@@ -71,6 +72,7 @@ class SMC(Controller):
             dt=dt,
             description=description,
             derivative_time_unit=derivative_time_unit,
+            action_torque=action_torque,
         )
 
     def sliding_variable(self, sig: ErrorSignals) -> np.ndarray:

@@ -15,7 +15,7 @@ from numba import njit
 from delta4_env import friction, observation
 from delta4_env._numba_cache import guard
 from delta4_env.friction import joint_loss_torque
-from delta4_env.observation import DQ0, E0, EPS0, Q0, Q_REF0, REF_SIZE, SIZE
+from delta4_env.observation import DQ0, E0, EPS0, ERROR_SCALE, Q0, Q_REF0, REF_SIZE, SIZE
 
 guard(__file__, friction.__file__, observation.__file__)  # compiled-in layout and friction law
 
@@ -32,7 +32,7 @@ TERM_JOINT_LIMIT = 3
 
 
 @njit(cache=True)
-def limit_command(
+def limit_into(
     tau: np.ndarray,
     q: np.ndarray,
     dq: np.ndarray,
@@ -40,22 +40,21 @@ def limit_command(
     lower: float,
     upper: float,
     vmax: float,
-) -> tuple[np.ndarray, int]:
-    """Safety layer: saturate |tau|, drop torque pushing past a soft limit or above vmax.
-
-    Returns (safe torque, flags) with flags FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY, or
-    flags = STATUS_NONFINITE (and zero torque) if any command is not finite. A non-finite
-    measured q or dq gives zero torque with FLAG_POSITION | FLAG_VELOCITY.
-    Positive torque increases q.
-    """
-    out = np.zeros(4)
-    flags = 0
+    out: np.ndarray,
+) -> int:
+    """Safety layer into ``out``: saturate |tau|, drop torque pushing past a soft limit or above
+    vmax. Returns the flags FLAG_TORQUE | FLAG_POSITION | FLAG_VELOCITY, or STATUS_NONFINITE
+    (and zero torque) if any command is not finite. A non-finite measured q or dq gives zero
+    torque with FLAG_POSITION | FLAG_VELOCITY. Positive torque increases q."""
     for j in range(4):
         if not np.isfinite(tau[j]):
-            return np.zeros(4), STATUS_NONFINITE
+            out[:] = 0.0
+            return STATUS_NONFINITE
     for j in range(4):
         if not (np.isfinite(q[j]) and np.isfinite(dq[j])):  # no trustworthy state: no torque
-            return np.zeros(4), FLAG_POSITION | FLAG_VELOCITY
+            out[:] = 0.0
+            return FLAG_POSITION | FLAG_VELOCITY
+    flags = 0
     for j in range(4):
         t = tau[j]
         if t > torque_limit:
@@ -71,25 +70,43 @@ def limit_command(
             t = 0.0
             flags |= FLAG_VELOCITY
         out[j] = t
+    return flags
+
+
+@njit(cache=True)
+def limit_command(
+    tau: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+    torque_limit: float,
+    lower: float,
+    upper: float,
+    vmax: float,
+) -> tuple[np.ndarray, int]:
+    """:func:`limit_into` into a fresh array: (safe torque, flags)."""
+    out = np.zeros(4)
+    flags = limit_into(tau, q, dq, torque_limit, lower, upper, vmax, out)
     return out, flags
 
 
 @njit(cache=True)
-def action_to_torque(
-    action: np.ndarray, peak: float, fault_joint: int, fault_scale: float
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """Clip the normalized action to [-1, 1] (exactly the bound), scale to N*m, apply a fault.
-
-    Returns (clipped action, torque, status): status FLAG_CLIPPED if any entry was clipped,
-    STATUS_NONFINITE if any entry is NaN or inf. ``fault_joint`` < 0 means no active fault.
-    """
-    clipped = np.empty(4)
-    tau = np.empty(4)
+def action_into(
+    action: np.ndarray,
+    peak: float,
+    fault_joint: int,
+    fault_scale: float,
+    clipped: np.ndarray,
+    tau: np.ndarray,
+) -> int:
+    """Clip the normalized action to [-1, 1] (exactly the bound) into ``clipped``, scale it by
+    the authority ``peak`` (N*m per unit) into ``tau`` and apply a fault. Returns FLAG_CLIPPED
+    if any entry was clipped, STATUS_NONFINITE if any entry is NaN or inf, else 0.
+    ``fault_joint`` < 0 means no active fault."""
     status = 0
     for j in range(4):
         a = action[j]
         if not np.isfinite(a):
-            return clipped, tau, STATUS_NONFINITE
+            return STATUS_NONFINITE
         if a > 1.0:
             a = 1.0
             status = FLAG_CLIPPED
@@ -100,11 +117,11 @@ def action_to_torque(
         tau[j] = a * peak
     if fault_joint >= 0:
         tau[fault_joint] *= fault_scale
-    return clipped, tau, status
+    return status
 
 
 @njit(cache=True)
-def measure(
+def measure_into(
     q: np.ndarray,
     dq: np.ndarray,
     q_noise: np.ndarray,
@@ -112,43 +129,51 @@ def measure(
     resolution: float,
     q_prev: np.ndarray,
     diff_dt: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sensor model: q + noise rounded to the encoder resolution (if > 0); dq + noise, or, if
-    ``diff_dt`` > 0, the backward difference (q_meas - q_prev) / diff_dt as an MCU computes it."""
-    qm = q + q_noise
-    if resolution > 0.0:
-        qm = np.round(qm / resolution) * resolution
-    if diff_dt > 0.0:
-        return qm, (qm - q_prev) / diff_dt + dq_noise
-    return qm, dq + dq_noise
+    qm: np.ndarray,
+    dqm: np.ndarray,
+) -> None:
+    """Sensor model into ``qm``, ``dqm``: q + noise rounded to the encoder resolution (if > 0);
+    dq + noise, or, if ``diff_dt`` > 0, the backward difference (q_meas - q_prev) / diff_dt as
+    an MCU computes it. Joint by joint, so ``qm`` may be ``q_prev`` itself."""
+    for j in range(4):
+        x = q[j] + q_noise[j]
+        if resolution > 0.0:
+            x = np.round(x / resolution) * resolution
+        v = (x - q_prev[j]) / diff_dt + dq_noise[j] if diff_dt > 0.0 else dq[j] + dq_noise[j]
+        qm[j] = x
+        dqm[j] = v
 
 
 @njit(cache=True)
-def observe(
+def observe_into(
     q: np.ndarray,
     q_meas: np.ndarray,
     dq_meas: np.ndarray,
     ref_row: np.ndarray,
     obs_low: np.ndarray,
     obs_high: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-    """Observation (layout of :mod:`delta4_env.observation`, float32, clipped to its Box) from
-    the measured state; the true tracking error e = q_ref - q, eps = H e (eq 7), and their
-    squared norms |e|^2, |eps|^2 (rad^2). ``ref_row`` = [q_ref, dq_ref, ddq_ref]."""
-    obs = np.empty(SIZE, dtype=np.float32)
-    e = np.empty(4)
-    eps = np.empty(4)
-    em = np.empty(4)
+    obs: np.ndarray,
+    e: np.ndarray,
+    eps: np.ndarray,
+) -> tuple[float, float]:
+    """Observation (layout of :mod:`delta4_env.observation`, float32, clipped to its Box; e and
+    eps in degrees) from the measured state into ``obs``; the true tracking error e = q_ref - q
+    and eps = H e (eq 7) into ``e`` and ``eps``; returns their squared norms |e|^2, |eps|^2
+    (rad^2). ``ref_row`` = [q_ref, dq_ref, ddq_ref]."""
+    em0 = ref_row[0] - q_meas[0]
+    em1 = ref_row[1] - q_meas[1]
+    em2 = ref_row[2] - q_meas[2]
+    em3 = ref_row[3] - q_meas[3]
     for j in range(4):
         e[j] = ref_row[j] - q[j]
-        em[j] = ref_row[j] - q_meas[j]
+    em = (em0, em1, em2, em3)
     for j in range(4):
         n = (j + 1) % 4
         eps[j] = e[j] - e[n]
         obs[Q0 + j] = q_meas[j]
         obs[DQ0 + j] = dq_meas[j]
-        obs[E0 + j] = em[j]
-        obs[EPS0 + j] = em[j] - em[n]
+        obs[E0 + j] = em[j] * ERROR_SCALE
+        obs[EPS0 + j] = (em[j] - em[n]) * ERROR_SCALE
     for j in range(REF_SIZE):
         obs[Q_REF0 + j] = ref_row[j]
     for j in range(SIZE):
@@ -161,7 +186,7 @@ def observe(
     for j in range(4):
         e2 += e[j] * e[j]
         eps2 += eps[j] * eps[j]
-    return obs, e, eps, e2, eps2
+    return e2, eps2
 
 
 @njit(cache=True)
@@ -181,6 +206,28 @@ def termination(
 
 
 @njit(cache=True)
+def command_into(
+    action: np.ndarray,
+    fault_joint: int,
+    q_meas: np.ndarray,
+    dq_meas: np.ndarray,
+    params: np.ndarray,
+    clipped: np.ndarray,
+    raw: np.ndarray,
+    tau: np.ndarray,
+) -> tuple[int, int]:
+    """:func:`action_into` then :func:`limit_into`: the command path of one control period
+    (``raw`` is scratch). Returns (status, flags). ``params`` = [authority, fault_scale,
+    torque_limit, lower, upper, vmax] (packed: every argument of a numba call costs its own
+    unboxing, and this runs every control period)."""
+    status = action_into(action, params[0], fault_joint, params[1], clipped, raw)
+    if status == STATUS_NONFINITE:
+        return status, 0
+    flags = limit_into(raw, q_meas, dq_meas, params[2], params[3], params[4], params[5], tau)
+    return status, flags
+
+
+@njit(cache=True)
 def command(
     action: np.ndarray,
     fault_joint: int,
@@ -188,16 +235,43 @@ def command(
     dq_meas: np.ndarray,
     params: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """:func:`action_to_torque` then :func:`limit_command`, in one call of the step.
+    """:func:`command_into` into fresh arrays: (clipped action, safe torque, status, flags)."""
+    clipped = np.zeros(4)
+    raw = np.zeros(4)
+    tau = np.zeros(4)
+    status, flags = command_into(action, fault_joint, q_meas, dq_meas, params, clipped, raw, tau)
+    return clipped, tau, status, flags
 
-    ``params`` = [peak, fault_scale, torque_limit, lower, upper, vmax] (packed: every argument
-    of a numba call costs its own unboxing, and this runs every control period).
-    """
-    clipped, tau, status = action_to_torque(action, params[0], fault_joint, params[1])
-    if status == STATUS_NONFINITE:
-        return clipped, tau, status, 0
-    safe, flags = limit_command(tau, q_meas, dq_meas, params[2], params[3], params[4], params[5])
-    return clipped, safe, status, flags
+
+@njit(cache=True)
+def sense_into(
+    q: np.ndarray,
+    dq: np.ndarray,
+    q_noise: np.ndarray,
+    dq_noise: np.ndarray,
+    q_prev: np.ndarray,
+    ref_row: np.ndarray,
+    bounds: np.ndarray,
+    params: np.ndarray,
+    closure: float,
+    clipped: np.ndarray,
+    obs: np.ndarray,
+    e: np.ndarray,
+    eps: np.ndarray,
+    q_meas: np.ndarray,
+    dq_meas: np.ndarray,
+) -> tuple[float, float, float, int, int]:
+    """:func:`measure_into`, :func:`observe_into` and :func:`termination` in one call, plus
+    |a|^2: the sensor path of one control period. ``bounds`` = the observation Box (2, SIZE);
+    ``params`` = [resolution, diff_dt, max_closure, lower, upper]; ``q_meas`` may be
+    ``q_prev``. Returns (|e|^2, |eps|^2, |a|^2, term_code, term_joint)."""
+    measure_into(q, dq, q_noise, dq_noise, params[0], q_prev, params[1], q_meas, dq_meas)
+    e2, eps2 = observe_into(q, q_meas, dq_meas, ref_row, bounds[0], bounds[1], obs, e, eps)
+    code, joint = termination(q, dq, closure, params[2], params[3], params[4])
+    a2 = 0.0
+    for j in range(4):
+        a2 += clipped[j] * clipped[j]
+    return e2, eps2, a2, code, joint
 
 
 @njit(cache=True)
@@ -213,18 +287,17 @@ def sense(
     closure: float,
     clipped: np.ndarray,
 ):
-    """:func:`measure`, :func:`observe` and :func:`termination` in one call, plus |a|^2.
-
-    ``bounds`` = the observation Box (2, SIZE); ``params`` = [resolution, diff_dt, max_closure,
-    lower, upper]. Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2, q_meas, dq_meas, term_code,
-    term_joint).
-    """
-    qm, dqm = measure(q, dq, q_noise, dq_noise, params[0], q_prev, params[1])
-    obs, e, eps, e2, eps2 = observe(q, qm, dqm, ref_row, bounds[0], bounds[1])
-    code, joint = termination(q, dq, closure, params[2], params[3], params[4])
-    a2 = 0.0
-    for j in range(4):
-        a2 += clipped[j] * clipped[j]
+    """:func:`sense_into` into fresh arrays. Returns (obs, e, eps, |e|^2, |eps|^2, |a|^2,
+    q_meas, dq_meas, term_code, term_joint)."""
+    obs = np.empty(SIZE, dtype=np.float32)
+    e = np.empty(4)
+    eps = np.empty(4)
+    qm = np.empty(4)
+    dqm = np.empty(4)
+    e2, eps2, a2, code, joint = sense_into(
+        q, dq, q_noise, dq_noise, q_prev, ref_row, bounds, params, closure, clipped, obs, e, eps,
+        qm, dqm,
+    )  # fmt: skip
     return obs, e, eps, e2, eps2, a2, qm, dqm, code, joint
 
 

@@ -149,7 +149,7 @@ def make_plant(nominal: RobotDescription, dist: Disturbances) -> PlantConfig:
 class SensorModel:
     """Encoder quantization and white noise on the measured joint state (seeded per episode).
 
-    The per-step arithmetic is :func:`delta4_env._kernels.measure`; noise is drawn from the
+    The per-step arithmetic is :func:`delta4_env._kernels.measure_into`; noise is drawn from the
     env's seeded generator.
     """
 

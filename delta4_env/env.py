@@ -1,25 +1,30 @@
 """The delta4 environment: a task (:mod:`delta4_env.tasks`) composed with a backend.
 
-``Delta4Env(task="track", ...)`` serves every registered task's Gymnasium id
-(``Delta4Track-v0``, ``Delta4Reach-v0``, ...); :class:`Delta4TrackEnv` is the tracking task with
-its options as positional-friendly keywords.
+``Delta4Env(task="track", ...)`` serves every registered task's Gymnasium ids
+(:mod:`delta4_env.registration`: ``Delta4Track-v1``, ``Delta4Reach-MuJoCo-100Hz-v1``, ...);
+:class:`Delta4TrackEnv` is the tracking task with its options as positional-friendly keywords.
+docs/environment.md is the reference.
 
-Action: normalized joint torque commands in [-1, 1]^4 (times the drive's peak torque, N*m).
-Observation: float32, the layout of :mod:`delta4_env.observation`, measured through the sensor
-model (on a simulated backend only: a real robot brings its own sensors). Reward and the task's
-own end conditions: the task's. The env ends an episode (``terminated``) when the simulation
-breaks (loop-closure error above ``max_closure_error``, a non-finite state, a backend that
-reports a diverged model or a stopped robot) or a joint leaves its limits, with
-``info["termination_reason"]``; ``truncated`` at the end of the task's reference.
+- Action: normalized joint torque in [-1, 1]^4, +-1 = the rig's authority
+  (:mod:`delta4_env.authority`: ``command_full_scale_torque`` by default), held for
+  ``frame_skip`` control periods.
+- Observation: float32, the layout of :mod:`delta4_env.observation` (e, eps in degrees) plus
+  the task's extras, measured through the sensor model (on a simulated backend only: a real
+  robot brings its own sensors).
+- Reward: the task's, in (0, 1] per control step, averaged over the frame; a terminated episode
+  earns nothing from then on. ``terminated`` when the simulation breaks (loop-closure error
+  above ``max_closure_error``, a non-finite state, a backend that reports a diverged model or a
+  stopped robot), a joint leaves its limits, or the task ends the episode, with
+  ``info["termination_reason"]``; ``truncated`` at the end of the task's reference.
 
-Per step the env runs two numba kernels (:mod:`delta4_env._kernels`: command limits, then
-sensing, observation and termination), the backend's step, and the task's reward; everything
-that depends only on the episode is prepared at reset.
+Per control period the env runs two numba kernels (:mod:`delta4_env._kernels`: command limits,
+then sensing, observation and termination), the drive chain when the preset has one, the
+backend's step and the task's reward; everything that depends only on the plant or the episode
+is prepared at construction or reset (:mod:`delta4_env.episode`, the recipe the batches share).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
@@ -28,7 +33,7 @@ import numpy as np
 
 from delta4_env import description as description_mod
 from delta4_env import disturbances as dist_mod
-from delta4_env import kinematics, observation, presets
+from delta4_env import observation, presets
 from delta4_env._kernels import (
     FLAG_CLIPPED,
     STATUS_NONFINITE,
@@ -41,34 +46,43 @@ from delta4_env._kernels import (
 )
 from delta4_env.actuators import DriveChain
 from delta4_env.actuators import warm_up as warm_up_drive
+from delta4_env.authority import DEFAULT_AUTHORITY, Authority, authority
 from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
+from delta4_env.backends.registry import backend_class
+from delta4_env.checks import check_int, check_number
 from delta4_env.description import RobotDescription
-from delta4_env.env_copy import CopyByReplay
-from delta4_env.errors import BackendError, PhysicsError
+from delta4_env.env_copy import StateCopies
+from delta4_env.episode import episode_plant, start_state, step_parameters
+from delta4_env.errors import ArgumentError, BackendError, PhysicsError
 from delta4_env.safety import SafetyLimits
 from delta4_env.tasks import DEFAULT_TASK, Task, make_task
-from delta4_env.tasks.track import RewardWeights
-from delta4_env.trajectories import JointReference, Trajectory
+from delta4_env.tasks.base import StepSignals
+from delta4_env.trajectories import JointReference
 
 RENDER_FPS = 30.0  # frames per second of delta4's own video recorder (delta4_env.video)
+#: Largest payload (kg) an env accepts: the drives hold about 1 kg at the platform at rest.
+MAX_PAYLOAD_KG = 5.0
 
 
-class Delta4Env(CopyByReplay, gym.Env):
+class Delta4Env(StateCopies, gym.Env):
     """A delta4 task on a backend; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1000}
+    _takes_spec = True  # a copy is rebuilt by this class's constructor from ``_spec``
 
     def __init__(
         self,
         task: str | Task = DEFAULT_TASK,
         *,
         control_hz: float = 1000.0,
+        frame_skip: int = 1,
         substeps: int = 1,
         backend: str = DEFAULT_BACKEND,
         disturbance: str | dist_mod.Disturbances = presets.DEFAULT_PRESET,
         fault: str | dist_mod.ActuatorFault | None = None,
         payload: float | None = None,
         description: RobotDescription | str | None = None,
+        authority: str | Authority = DEFAULT_AUTHORITY,
         max_closure_error: float = 2e-3,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (480, 360),
@@ -80,52 +94,55 @@ class Delta4Env(CopyByReplay, gym.Env):
         self._spec: dict[str, Any] = {
             "task": task,
             "control_hz": control_hz,
+            "frame_skip": frame_skip,
             "substeps": substeps,
             "backend": backend,
             "disturbance": disturbance,
             "fault": fault,
             "payload": payload,
             "description": description,
+            "authority": authority,
             "max_closure_error": max_closure_error,
             "render_mode": render_mode,
             "render_size": render_size,
             "backend_options": backend_options,
             **task_options,
         }
-        self._episode: dict[str, Any] | None = None  # how the current episode was reset
-        self._actions: list[np.ndarray] = []  # every valid action since (clipped, float64)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"unknown render_mode {render_mode!r}: use one of {self.metadata['render_modes']}"
+        control_hz = check_number(control_hz, "control_hz", 0.0, None, low_open=True, unit="Hz")
+        self.frame_skip = check_int(frame_skip, "frame_skip", 1, 10_000)
+        max_closure_error = check_number(
+            max_closure_error, "max_closure_error", 0.0, None, low_open=True, unit="m"
+        )
+        cls = backend_class(backend)
+        modes = list(cls.render_modes)
+        if render_mode is not None and render_mode not in modes:
+            raise ArgumentError(
+                "render_mode",
+                f"{render_mode!r} is not one backend {cls.name!r} renders: use one of "
+                f"{modes or 'none (it cannot render)'}",
             )
-        if isinstance(control_hz, bool) or not (
-            isinstance(control_hz, int | float) and math.isfinite(control_hz) and control_hz > 0
-        ):
-            raise ValueError(f"control_hz must be a positive number, got {control_hz!r}")
-        if not (isinstance(max_closure_error, int | float) and max_closure_error > 0) or not (
-            math.isfinite(max_closure_error)
-        ):
-            raise ValueError(f"max_closure_error must be > 0 m, got {max_closure_error!r}")
         self.render_mode = render_mode
         self.render_size = render_size
-        self.dt = 1.0 / float(control_hz)
-        # frames are made at the control rate: a plain RecordVideo plays in real time
-        self.metadata = {**type(self).metadata, "render_fps": float(control_hz)}
+        self.control_dt = 1.0 / control_hz
+        #: The agent's step (s): ``frame_skip`` control periods (Gymnasium MuJoCo's ``dt``).
+        self.dt = self.control_dt * self.frame_skip
+        # frames are made at the agent's rate: a plain RecordVideo plays in real time
+        self.metadata = {**type(self).metadata, "render_modes": modes, "render_fps": 1 / self.dt}
         if isinstance(description, RobotDescription):
             self.description = description
         else:
             self.description = description_mod.load(description)
         self._spec["description"] = self.description  # immutable: no file read for a copy
-        self.task: Task = make_task(task, self.description, self.dt, **task_options)
+        self.authority = authority_of(authority, self.description, cls.simulated)
+        self.task: Task = make_task(task, self.description, self.control_dt, **task_options)
         base = presets.preset(disturbance)
         self.disturbances = base.with_fault(fault if fault is not None else base.fault)
         extra = self.task.default_payload if payload is None else payload
-        if not (isinstance(extra, int | float) and math.isfinite(extra) and 0 <= extra <= 5):
-            raise ValueError(f"payload must be a mass in kg within 0..5, got {extra!r}")
+        check_number(extra, "payload", 0.0, MAX_PAYLOAD_KG, unit="kg")
         if extra:
             self.disturbances = self.disturbances.with_payload(extra)
         self.plant = dist_mod.make_plant(self.description, self.disturbances)
-        self.safety = SafetyLimits.from_description(self.description)
+        self.safety = SafetyLimits.from_description(self.description, torque=self.authority.torque)
         self.max_closure_error = float(max_closure_error)
         self._zeros = np.zeros(4)
         self.backend_name = backend
@@ -133,92 +150,84 @@ class Delta4Env(CopyByReplay, gym.Env):
         self.backend: Backend = make_backend(
             backend,
             self.plant,
-            self.dt,
+            self.control_dt,
             substeps,
             render_mode=render_mode,
             **(backend_options or {}),
         )
-        self._drive = DriveChain(self.disturbances, self.dt)
+        self._drive = DriveChain(self.disturbances, self.control_dt)
         if self._drive.active:
             warm_up_drive()
         self._sensors = dist_mod.SensorModel(self.description, self.disturbances)
         if not self.backend.simulated:  # a real robot measures itself: no simulated sensors
             self._sensors = dist_mod.SensorModel.none()
-        self.observation_space = observation.space(self.description)
+        extras = self.task.extra_bounds() if self.task.extra_size else None
+        self.observation_space = observation.space(self.description, extras)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        self._obs_bounds = np.stack((self.observation_space.low, self.observation_space.high))
+        self._obs_bounds = np.stack(
+            (
+                self.observation_space.low[: observation.SIZE],
+                self.observation_space.high[: observation.SIZE],
+            )
+        )
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
-        self._peak = self.description.peak_torque
-        fault = self.disturbances.fault
-        self._fault_joint = fault.joint if fault is not None else -1
-        self._fault_start = fault.start if fault is not None else math.inf
-        self._fault_scale = fault.scale if fault is not None else 1.0
-        s = self.safety
-        self._command_params = np.array(
-            [self._peak, self._fault_scale, s.torque, s.lower, s.upper, s.velocity]
+        params = step_parameters(
+            self.description,
+            self.disturbances,
+            self._sensors,
+            self.safety,
+            self.authority.torque,
+            self.control_dt,
+            self.max_closure_error,
         )
-        sensors = self._sensors
-        diff_dt = self.dt if sensors.velocity_from_difference else 0.0
-        d = self.description
-        self._sense_params = np.array(
-            [sensors.resolution, diff_dt, self.max_closure_error, d.joint_lower, d.joint_upper]
-        )
-        # at reset the velocity is not differenced (there is no previous sample)
-        self._reset_sense_params = self._sense_params.copy()
-        self._reset_sense_params[1] = 0.0
+        self._command_params = params.command
+        self._sense_params = params.sense
+        self._reset_sense_params = params.sense_at_reset
+        self._fault_joint, self._fault_start = params.fault_joint, params.fault_start
         self._k = -1
         self._closed = False
         self._viewer_open = False
+        self._init_copies()
 
-    # ---- the declared interface (read by evaluation, the CLI and the residual wrapper) ------
+    # ---- the declared interface (read by evaluation, the CLI and the wrappers) ------------
     @property
     def reference(self) -> JointReference:
-        """The current episode's joint reference (the task's)."""
+        """The current episode's joint reference (the task's), one sample per control period."""
         return self.task.reference
 
     @property
-    def trajectory(self) -> Trajectory | None:
-        """The tracking task's trajectory (None for tasks without one)."""
-        return getattr(self.task, "trajectory", None)
-
-    @property
-    def reward_weights(self) -> RewardWeights | None:
-        """The tracking task's reward weights (None for other tasks)."""
-        return getattr(self.task, "reward_weights", None)
+    def action_torque(self) -> float:
+        """N*m at each joint per unit of action (the authority's)."""
+        return self.authority.torque
 
     @property
     def duration(self) -> float:
         """Seconds of the current episode (of the first one before any reset)."""
-        return self.reference.steps * self.dt
+        return self.reference.steps * self.control_dt
+
+    @property
+    def episode_steps(self) -> int:
+        """Agent steps of the current episode (``ceil(control periods / frame_skip)``)."""
+        return -(-self.reference.steps // self.frame_skip)
 
     # ---- gymnasium API -----------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start on the task's reference: q = q_d(0), dq = q_d_dot(0). ``seed`` seeds the task's
-        draws, the plant's per-episode draws (ripple phases) and the sensors."""
+        draws, the plant's per-episode draws (ripple phases) and the sensors
+        (:mod:`delta4_env.episode`)."""
         super().reset(seed=seed)
         if self._closed:
             raise RuntimeError("reset() called on a closed delta4 environment")
-        self._episode = {
-            "seed": seed,
-            "options": options,
-            "rng": self.np_random.bit_generator.state,
-            "np_random_seed": self._np_random_seed,
-        }
-        self._actions = []
+        self._begin_episode(seed, options)
         return self._start(seed)
 
     def _start(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
         """Everything of :meth:`reset` after seeding (a copy replays it from a saved RNG)."""
         ref = self.task.reset(self.np_random)
-        plant = self.plant
-        if self.disturbances.ripple_phase is None and any(plant.ripple_amplitude):
-            phases = tuple(self.np_random.uniform(0.0, 2.0 * math.pi, 4).tolist())
-            plant = dataclasses.replace(plant, ripple_phase=phases)
-        q0, dq0, pose0 = ref.q[0], ref.dq[0], ref.x[0]
-        if plant.description is not self.description:  # model error: the truth differs
-            pose0, _ = kinematics.forward(plant.description, q0, pose0)
+        plant = episode_plant(self.plant, self.disturbances, self.np_random)
+        q0, dq0, pose0 = start_state(plant, self.description, ref)
         self.backend.reset(q0, dq0, pose0, plant=plant, seed=seed, reference=ref)
         self._episode_plant = plant
         self._ref_block = np.concatenate([ref.q, ref.dq, ref.ddq], axis=1)
@@ -246,15 +255,18 @@ class Delta4Env(CopyByReplay, gym.Env):
             "tracking_error": e,
             "sync_error": eps,
             "closure_error_m": self.backend.closure_error(),
+            "authority": self.authority.name,
         }
-        return obs, info
+        return self._with_extras(obs, 0), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Apply one normalized torque command for one control period.
+        """Apply one normalized torque command for ``frame_skip`` control periods.
 
         A wrong shape, a complex/object dtype or a non-finite entry raises ValueError before
         anything is stepped; finite values outside [-1, 1] are clipped to exactly the bound and
-        flagged in ``info["action_clipped"]``.
+        flagged in ``info["action_clipped"]``. With ``frame_skip`` > 1 the reward is the mean
+        of the periods' rewards, ``info`` is the last period's plus ``substep_tracking_error``
+        and ``substep_sync_error`` ((periods run, 4), rad) for the paper's metrics.
         """
         if self._k < 0 or self._closed:
             what = "on a closed delta4 environment" if self._closed else "before reset()"
@@ -264,18 +276,36 @@ class Delta4Env(CopyByReplay, gym.Env):
         a = action if type(action) is np.ndarray and action.dtype.kind == "f" else _real(action)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
+        a = a.astype(np.float64, copy=False)
+        if self.frame_skip == 1:
+            obs, reward, terminated, info = self._period(a)
+            self._ended = terminated
+            return obs, reward, terminated, not terminated and self._k >= self._steps, info
+        total = 0.0
+        e_rows, eps_rows = [], []
+        for _ in range(self.frame_skip):
+            obs, reward, terminated, info = self._period(a)
+            total += reward
+            e_rows.append(info["tracking_error"])
+            eps_rows.append(info["sync_error"])
+            if terminated or self._k >= self._steps:
+                break
+        self._ended = terminated
+        info["substep_tracking_error"] = np.array(e_rows)
+        info["substep_sync_error"] = np.array(eps_rows)
+        truncated = not terminated and self._k >= self._steps
+        return obs, total / self.frame_skip, terminated, truncated, info
+
+    def _period(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
+        """One control period of the validated action ``a`` (float64 (4,))."""
         t = self._t
         fault_joint = self._fault_joint if t >= self._fault_start else -1
         clipped, tau, status, flags = command(
-            a.astype(np.float64, copy=False),
-            fault_joint,
-            self._q_meas,
-            self._dq_meas,
-            self._command_params,
+            a, fault_joint, self._q_meas, self._dq_meas, self._command_params
         )
         if status == STATUS_NONFINITE:
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        self._actions.append(clipped)  # a fresh array: what a copy replays
+        self._record(clipped)
         backend = self.backend
         if self._drive.active:  # delay, analog gain/offset, torque lag (delta4_env.actuators)
             tau = self._drive(tau)
@@ -284,7 +314,7 @@ class Delta4Env(CopyByReplay, gym.Env):
         except (PhysicsError, BackendError) as exc:  # a diverged model or a stopped robot
             return self._broken(str(exc), tau)
         k = self._k = self._k + 1
-        self._t = t = k * self.dt
+        self._t = t = k * self.control_dt
         q, dq = backend.joint_state()
         closure = backend.closure_error()
         q_noise, dq_noise = self._sensor_noise()
@@ -301,7 +331,7 @@ class Delta4Env(CopyByReplay, gym.Env):
             clipped,
         )
         self._q_meas, self._dq_meas = q_meas, dq_meas
-        reward, terms = self.task.reward(k, e2, eps2, a2, backend)
+        reward, terms = self.task.reward(k, StepSignals(e2, eps2, a2), backend)
         info: dict[str, Any] = {
             "t": t,
             "tracking_error": e,
@@ -320,9 +350,16 @@ class Delta4Env(CopyByReplay, gym.Env):
             if reason is not None:
                 terminated = True
                 info["termination_reason"] = reason
-        self._ended = terminated
-        truncated = not terminated and k >= self._steps
-        return obs, reward, terminated, truncated, info
+        if terminated:
+            reward = 0.0  # a failed step earns nothing, as every step after it
+        return self._with_extras(obs, k), reward, terminated, info
+
+    def _with_extras(self, obs: np.ndarray, k: int) -> np.ndarray:
+        """The common observation with the task's extras appended (clipped to the Box)."""
+        if not self.task.extra_size:
+            return obs
+        full = np.concatenate([obs, self.task.extras(k, self.backend).astype(np.float32)])
+        return np.clip(np.nan_to_num(full, nan=-np.inf), self._obs_low, self._obs_high)
 
     def _sensor_noise(self) -> tuple[np.ndarray, np.ndarray]:
         sensors = self._sensors
@@ -335,10 +372,9 @@ class Delta4Env(CopyByReplay, gym.Env):
 
     def _broken(self, reason: str, tau: np.ndarray):
         """End the episode on a backend that reports a diverged model or a stopped robot."""
-        self._ended = True
         self._k += 1
-        self._t = self._k * self.dt
-        obs = np.clip(np.zeros(observation.SIZE, dtype=np.float32), self._obs_low, self._obs_high)
+        self._t = self._k * self.control_dt
+        obs = np.clip(np.zeros(len(self._obs_low), dtype=np.float32), self._obs_low, self._obs_high)
         info = {
             "t": self._t,
             "termination_reason": reason,
@@ -347,7 +383,7 @@ class Delta4Env(CopyByReplay, gym.Env):
             "sync_error": np.full(4, np.nan),
             "closure_error_m": None,
         }
-        return obs, -1e12, True, False, info
+        return obs, 0.0, True, info
 
     def _reason(self, code: int, joint: int, q: np.ndarray, closure: float | None) -> str:
         if code == TERM_NONFINITE:
@@ -387,27 +423,32 @@ class Delta4Env(CopyByReplay, gym.Env):
 
 
 class Delta4TrackEnv(Delta4Env):
-    """``Delta4Track-v0``: track ``trajectory`` (default: the paper's circle, eq 36).
+    """``Delta4Track-v1``: track ``trajectory`` (default: the paper's circle, eq 36).
 
-    Options of the tracking task (:class:`delta4_env.tasks.track.TrackTask`): ``trajectory``,
-    ``duration`` (default: the trajectory's period), ``reward_weights``; every other keyword
-    is :class:`Delta4Env`'s.
+    Options of the tracking task (:class:`delta4_env.tasks.track.TrackTask`): ``trajectory``
+    (a name, a callable or a pool of them), ``duration`` (default: the trajectory's period),
+    ``reward_weights``, ``band``, ``weights``; every other keyword is :class:`Delta4Env`'s.
     """
 
     def __init__(
         self,
-        trajectory: str | Trajectory = "circle",
+        trajectory: Any = "circle",
         duration: float | None = None,
-        reward_weights: RewardWeights | dict[str, float] | None = None,
         **options: Any,
     ) -> None:
-        super().__init__(
-            "track",
-            trajectory=trajectory,
-            duration=duration,
-            reward_weights=reward_weights,
-            **options,
+        super().__init__("track", trajectory=trajectory, duration=duration, **options)
+
+
+def authority_of(name: Any, description: RobotDescription, simulated: bool) -> Authority:
+    """The env's :class:`Authority`; a what-if beyond the rig's is refused on a real robot."""
+    chosen = authority(name, description)
+    if not simulated and chosen.torque > description.command_full_scale_torque:
+        raise ArgumentError(
+            "authority",
+            f"{chosen.label} exceeds what the rig's command path gives "
+            f"({description.command_full_scale_torque:g} N*m): a real robot runs at 'rig'",
         )
+    return chosen
 
 
 def _real(action: Any) -> np.ndarray:
@@ -418,4 +459,4 @@ def _real(action: Any) -> np.ndarray:
     return a
 
 
-__all__ = ["Delta4Env", "Delta4TrackEnv", "RewardWeights"]
+__all__ = ["MAX_PAYLOAD_KG", "Delta4Env", "Delta4TrackEnv"]

@@ -1,28 +1,48 @@
-"""Copies of a delta4 environment: ``copy.deepcopy`` and ``pickle`` rebuild it and replay.
+"""``deepcopy`` and ``pickle`` of a delta4 env: a new env (its own engine) in the same state.
 
-An environment owns an engine (a PyBullet client, a MuJoCo model, a serial device), which cannot
-be copied. A copy is therefore a new environment built from the same constructor arguments,
-reset as the original's episode was (the same seed and generator state) and stepped through the
-episode's actions so far: a simulated backend is bit-for-bit repeatable from a reset, and the
-copy is checked against the original before it is returned. A real robot, a closed
-environment, an argument that cannot be pickled, or a backend that does not repeat is a clear
-``TypeError``.
+The copy is built from the constructor's arguments and reset as the episode was (the same
+generator state, so the task, the plant's ripple phases and the start are drawn alike); then
+
+- on a backend that copies its state (:attr:`~delta4_env.backends.base.Backend.copies_state`:
+  the analytic model and MuJoCo), the engine's state and the env's own (step count, measured
+  state, drive chain, generator) are set directly: a copy costs one reset, wherever the episode
+  is;
+- on any other simulated backend (PyBullet, whose solver keeps warm-start data no API reads),
+  the episode's actions are replayed: bit for bit, at the engine's speed.
+
+A real robot cannot be copied (there is one robot), nor a closed env: a ``TypeError`` saying
+so. The pickled form is the constructor's arguments and that state, so any pickler that can
+pickle the arguments (``cloudpickle`` for a local function as the trajectory) pickles the env.
 """
 
 from __future__ import annotations
 
 import copy
-import pickle
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from delta4_env.env import Delta4Env
 
+class StateCopies:
+    """The deepcopy/pickle protocol of :class:`delta4_env.env.Delta4Env` (a mixin)."""
 
-class CopyByReplay:
-    """The deepcopy/pickle protocol of :class:`delta4_env.env.Delta4Env`."""
+    def _init_copies(self) -> None:
+        self._episode: dict[str, Any] | None = None  # how the current episode was reset
+        self._actions: list[np.ndarray] = []  # its actions, on a backend without state copies
+        self._replays = not self.backend.copies_state
+
+    def _begin_episode(self, seed: int | None, options: dict[str, Any] | None) -> None:
+        self._episode = {
+            "seed": seed,
+            "options": options,
+            "rng": self.np_random.bit_generator.state,
+            "np_random_seed": self._np_random_seed,
+        }
+        self._actions = []
+
+    def _record(self, clipped: np.ndarray) -> None:
+        if self._replays:
+            self._actions.append(clipped)
 
     def _copy_refused(self, what: str) -> str | None:
         if self._closed:
@@ -34,26 +54,35 @@ class CopyByReplay:
             )
         return None
 
-    def _episode_state(self) -> dict[str, Any] | None:
+    def _snapshot(self) -> dict[str, Any] | None:
+        """The current episode: how it was reset, and its state now (or its actions)."""
         if self._episode is None:
             return None
-        return {
-            **self._episode,
-            "actions": np.array(self._actions).reshape(-1, 4),
-            "rng_now": self.np_random.bit_generator.state,
+        snap: dict[str, Any] = {**self._episode, "rng_now": self.np_random.bit_generator.state}
+        if self._replays:
+            snap["actions"] = np.array(self._actions).reshape(-1, 4)
+            return snap
+        drive = self._drive
+        snap["state"] = {
+            "backend": self.backend.get_state(),
+            "k": self._k,
+            "t": self._t,
+            "ended": self._ended,
+            "q_meas": self._q_meas.copy(),
+            "dq_meas": self._dq_meas.copy(),
+            "drive": (drive.history.copy(), drive.lag.copy(), drive.head, drive._primed),
         }
+        return snap
 
-    def __deepcopy__(self, memo: dict[int, Any]) -> Delta4Env:
-        """An independent environment (its own engine) in the same state: rebuilt from the
-        constructor's arguments, reset as this episode was, and the episode's actions replayed
-        (a simulated backend is bit-for-bit repeatable from a reset). A real robot, or a closed
-        env, is a TypeError."""
+    def __deepcopy__(self, memo: dict[int, Any]) -> Any:
+        """An independent environment (its own engine) in the same state (module docstring);
+        a real robot, or a closed env, is a TypeError."""
         refused = self._copy_refused("deep-copied")
         if refused:
             raise TypeError(refused)
         memo[id(self.description)] = self.description  # immutable, shared
         spec = copy.deepcopy(self._spec, memo)
-        new = _rebuild(type(self), spec, self._episode_state())
+        new = _rebuild(type(self), spec, self._snapshot())
         for key, value in self.__dict__.items():  # attributes set from outside (gym's spec)
             if key not in new.__dict__:
                 new.__dict__[key] = copy.deepcopy(value, memo)
@@ -61,52 +90,51 @@ class CopyByReplay:
         return new
 
     def __reduce__(self) -> tuple[Any, ...]:
-        """Pickled as its constructor arguments and its episode (reset + actions), rebuilt and
-        replayed on loading; arguments that cannot be pickled (a local function as the
-        trajectory, say) are a TypeError naming them."""
+        """Pickled as its constructor arguments and its episode's state (module docstring)."""
         refused = self._copy_refused("pickled")
         if refused:
             raise TypeError(refused)
-        for key, value in self._spec.items():
-            try:
-                pickle.dumps(value)
-            except Exception as exc:
-                raise TypeError(
-                    f"this delta4 environment cannot be pickled: its {key} argument {value!r} "
-                    f"cannot ({exc}); pass a name or 'module:attr' instead"
-                ) from None
         extras = {"spec": self.__dict__["spec"]} if "spec" in self.__dict__ else {}  # gym.make's
-        return (_rebuild, (type(self), self._spec, self._episode_state(), extras))
+        return (_rebuild, (type(self), self._spec, self._snapshot(), extras))
 
 
 def _rebuild(
-    cls: type[Delta4Env],
+    cls: type,
     spec: dict[str, Any],
-    episode: dict[str, Any] | None,
+    snapshot: dict[str, Any] | None,
     extras: dict[str, Any] | None = None,
-) -> Delta4Env:
-    """A new env from constructor arguments, put into ``episode``'s state (see __deepcopy__);
+) -> Any:
+    """A new env of ``cls`` from constructor arguments, put into ``snapshot``'s state;
     ``extras``: attributes set from outside (gym.make's ``spec``)."""
-    from delta4_env.env import Delta4Env
-
     env = cls.__new__(cls)
-    Delta4Env.__init__(env, **spec)
+    owner = next(c for c in cls.__mro__ if c.__dict__.get("_takes_spec"))
+    owner.__init__(env, **spec)  # the class whose constructor's arguments ``spec`` holds
     env.__dict__.update(extras or {})
-    if episode is None:
+    if snapshot is None:
         return env
-    rng = np.random.Generator(getattr(np.random, episode["rng"]["bit_generator"])())
-    rng.bit_generator.state = episode["rng"]
-    env._np_random, env._np_random_seed = rng, episode["np_random_seed"]
-    env._episode = {k: episode[k] for k in ("seed", "options", "rng", "np_random_seed")}
+    rng = np.random.Generator(getattr(np.random, snapshot["rng"]["bit_generator"])())
+    rng.bit_generator.state = snapshot["rng"]
+    env._np_random, env._np_random_seed = rng, snapshot["np_random_seed"]
+    env._episode = {k: snapshot[k] for k in ("seed", "options", "rng", "np_random_seed")}
     env._actions = []
-    env._start(episode["seed"])
-    for action in episode["actions"]:
-        env.step(action)
-    env.np_random.bit_generator.state = episode["rng_now"]
+    env._start(snapshot["seed"])
+    if "actions" in snapshot:  # one control period each, whatever the frame skip
+        for action in snapshot["actions"]:
+            env._ended = env._period(action)[2]
+    else:
+        state = snapshot["state"]
+        env.backend.set_state(state["backend"])
+        env._k, env._t, env._ended = state["k"], state["t"], state["ended"]
+        env._q_meas, env._dq_meas = state["q_meas"].copy(), state["dq_meas"].copy()
+        history, lag, head, primed = state["drive"]
+        env._drive.history[:] = history
+        env._drive.lag[:] = lag
+        env._drive.head, env._drive._primed = head, primed
+    env.np_random.bit_generator.state = snapshot["rng_now"]
     return env
 
 
-def _check_same_state(a: Delta4Env, b: Delta4Env) -> None:
+def _check_same_state(a: Any, b: Any) -> None:
     """The copy must be where the original is, bit for bit, or it is no copy."""
     if a._episode is None:
         return

@@ -1,11 +1,13 @@
-"""Scoring any policy on ``Delta4Track-v0`` with the paper's metrics.
+"""Scoring any policy on a delta4 env with the paper's metrics.
 
 A policy is anything with the stable-baselines3 predictor shape
 ``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)``:
 the classical controllers of :mod:`baselines` and the RL agents alike, so both are measured by
 the same code. RMSE is eq (37) over the whole run, in degrees (the unit of Tables 2 and 3):
 tracking per joint, synchronization per adjacent pair (1&2, 2&3, 3&4, 4&1; eps = H e, eq 7).
-Errors are taken from the true joint angles (the simulator's), not the measured ones.
+Errors are taken from the true joint angles (the simulator's), not the measured ones, at every
+control period (also when the agent acts every ``frame_skip`` periods). Every result records
+the torque authority it was obtained under (:mod:`delta4_env.authority`).
 """
 
 from __future__ import annotations
@@ -48,8 +50,9 @@ class Predictor(Protocol):
 @runtime_checkable
 class Delta4Core(Protocol):
     """What evaluation, the CLI and the residual wrapper read from ``env.unwrapped``: the
-    control period, the robot description and the current episode's joint reference.
-    :class:`delta4_env.env.Delta4Env` provides it; so can any env that mimics it."""
+    agent's step ``dt`` (s), the robot description and the current episode's joint reference
+    (one sample per control period). :class:`delta4_env.env.Delta4Env` provides it (and
+    ``control_dt``, ``frame_skip``, ``authority``); so can any env that mimics it."""
 
     dt: float
     description: RobotDescription
@@ -95,6 +98,9 @@ class EpisodeResult:
     termination_reason: str | None
     wall_s: float
     trace: EpisodeTrace | None = None
+    #: The torque authority of the run (``{"name": "rig", "torque_nm": 1.3}``), None if the env
+    #: does not say.
+    authority: dict[str, Any] | None = None
 
     @property
     def mean_tracking_deg(self) -> float:
@@ -126,55 +132,63 @@ def run_episode(
 ) -> EpisodeResult:
     """Roll ``policy`` out for one episode of ``env`` (a delta4 env, wrapped or not).
 
-    The RMSEs cover every step the robot completed: an episode that a backend ends early (a
-    diverged model, a stopped robot) is scored up to the stop, and its ``termination_reason``
-    says why.
+    The RMSEs cover every control period the robot completed: an episode that a backend ends
+    early (a diverged model, a stopped robot) is scored up to the stop, and its
+    ``termination_reason`` says why.
     """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
     base = core(env)
+    control_dt = float(getattr(base, "control_dt", base.dt))
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
     actions = np.zeros((n, 4)) if record else None
-    q_true = np.zeros((n, 4)) if record else None
     closure_max: float | None = None
     state = None
     episode_start = np.ones((1,), dtype=bool)
     steps = 0
-    terminated = False
+    terminated = truncated = False
     reason = None
-    for k in range(n):
+    while steps < n and not (terminated or truncated):
         action, state = policy.predict(
             obs, state=state, episode_start=episode_start, deterministic=True
         )
         episode_start = np.zeros((1,), dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
-        if terminated and not np.all(np.isfinite(info["tracking_error"])):
-            reason = info.get("termination_reason")  # the step never completed: not scored
-            break
-        e[k] = info["tracking_error"]
-        eps[k] = info["sync_error"]
+        rows_e = info.get("substep_tracking_error")
+        if rows_e is None:
+            rows_e, rows_eps = info["tracking_error"][None], info["sync_error"][None]
+        else:
+            rows_eps = info["substep_sync_error"]
+        done = np.all(np.isfinite(rows_e), axis=1)  # a step the backend never completed: NaN
+        rows_e, rows_eps = rows_e[done], rows_eps[done]
+        m = min(len(rows_e), n - steps)
+        e[steps : steps + m], eps[steps : steps + m] = rows_e[:m], rows_eps[:m]
+        if record:
+            actions[steps : steps + m] = action
+        steps += m
         c = info.get("closure_error_m")
         if c is not None and math.isfinite(c):
             closure_max = c if closure_max is None else max(closure_max, c)
-        if record:
-            actions[k] = action
-            q_true[k] = base.reference.q[k + 1] - e[k]
-        steps = k + 1
         if terminated or truncated:
             reason = info.get("termination_reason")
-            break
     e, eps = e[:steps], eps[:steps]
     trace = None
     if record:
         ref = base.reference
         trace = EpisodeTrace(
-            ref.t[1 : steps + 1], ref.q[1 : steps + 1], q_true[:steps], e, eps, actions[:steps]
+            ref.t[1 : steps + 1],
+            ref.q[1 : steps + 1],
+            ref.q[1 : steps + 1] - e,
+            e,
+            eps,
+            actions[:steps],
         )
+    auth = getattr(base, "authority", None)
     return EpisodeResult(
         steps=steps,
-        duration_s=steps * base.dt,
+        duration_s=steps * control_dt,
         tracking_rmse_deg=np.degrees(rmse(e)).tolist() if steps else [math.nan] * 4,
         sync_rmse_deg=np.degrees(rmse(eps)).tolist() if steps else [math.nan] * 4,
         max_closure_error_mm=None if closure_max is None else closure_max * 1e3,
@@ -182,4 +196,5 @@ def run_episode(
         termination_reason=reason,
         wall_s=time.perf_counter() - start,
         trace=trace,
+        authority=auth.as_dict() if hasattr(auth, "as_dict") else None,
     )

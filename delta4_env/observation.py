@@ -1,10 +1,19 @@
-"""The observation vector of every delta4 task, defined once (float32, SI units).
+"""The observation vector of every delta4 task, defined once (float32).
 
-``[q(4), dq(4), q_ref(4), dq_ref(4), ddq_ref(4), e(4), eps(4)]``: joint angles (rad) and
-velocities (rad/s) as measured, the reference and its first two derivatives, the tracking error
-e = q_ref - q (section 3.3) and the synchronization error eps = H e (eq 7), both from the
-measured angles. The numba kernels (:mod:`delta4_env._kernels`), the controllers and the
-residual features take the offsets from here; nothing else writes the layout down.
+``[q(4), dq(4), q_ref(4), dq_ref(4), ddq_ref(4), e(4), eps(4)]`` then the task's own extras
+(none for tracking): joint angles (rad) and velocities (rad/s) as measured, the reference and
+its first two derivatives (rad, rad/s, rad/s^2), the tracking error e = q_ref - q (section 3.3)
+and the synchronization error eps = H e (eq 7) from the measured angles, **in degrees** (the
+unit of the paper's tables, and the scale at which every entry is O(1) under the nominal
+motion: the paper's laws hold e within ~0.1-1 deg, while the angles are ~0.2-0.7 rad and the
+reference's derivatives ~0.1-1). No normalization wrapper is needed.
+
+The bounds are true bounds: the joint range +- 0.5 rad (an episode ends at the joint limits),
+twice the velocity limit, :data:`MAX_REFERENCE_ACCELERATION` (a reference beyond it is refused
+where it is made, :func:`delta4_env.trajectories.joint_reference`), errors within the joint
+span plus 1 rad, in degrees; the env clips to them (NaN to the lower bound) so that nothing
+outside the Box is ever returned. The numba kernels (:mod:`delta4_env._kernels`), the
+controllers and the residual features take the offsets from here.
 """
 
 from __future__ import annotations
@@ -25,6 +34,12 @@ OFFSET: dict[str, int] = {name: N_JOINTS * i for i, name in enumerate(NAMES)}
 Q0, DQ0, Q_REF0, DQ_REF0, DDQ_REF0, E0, EPS0 = (OFFSET[n] for n in NAMES)
 #: The reference block [q_ref, dq_ref, ddq_ref] is contiguous: REF_SIZE entries from Q_REF0.
 REF_SIZE = 3 * N_JOINTS
+#: Degrees per radian: e and eps are observed in degrees.
+ERROR_SCALE = 180.0 / np.pi
+#: Largest joint reference acceleration (rad/s^2): the drives' peak torque (3.8 N*m) over the
+#: heaviest joint inertia of the workspace (0.038 kg*m^2, docs/rig-model.md) is ~100 rad/s^2,
+#: the most any joint of the rig can follow.
+MAX_REFERENCE_ACCELERATION = 100.0
 
 Q = slice(Q0, Q0 + N_JOINTS)
 DQ = slice(DQ0, DQ0 + N_JOINTS)
@@ -44,25 +59,32 @@ def split(observation: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def bounds(desc: RobotDescription) -> dict[str, tuple[float, float]]:
-    """(low, high) of each field: joint range +- 0.5 rad, twice the velocity limit, 1e4 rad/s^2,
-    errors within the joint span (+1 rad of margin), eps twice that."""
+    """(low, high) of each field: joint range +- 0.5 rad, twice the velocity limit,
+    :data:`MAX_REFERENCE_ACCELERATION`, errors within the joint span (+1 rad of margin) in
+    degrees, eps twice that."""
     span = float(np.max(desc.joint_upper - desc.joint_lower))
     q_lo, q_hi = float(np.min(desc.joint_lower)) - 0.5, float(np.max(desc.joint_upper)) + 0.5
     v = 2.0 * float(desc.max_joint_velocity)
+    e = (span + 1.0) * ERROR_SCALE
     return {
         "q": (q_lo, q_hi),
         "dq": (-v, v),
         "q_ref": (q_lo, q_hi),
         "dq_ref": (-v, v),
-        "ddq_ref": (-1e4, 1e4),
-        "e": (-span - 1.0, span + 1.0),
-        "eps": (-2.0 * span - 2.0, 2.0 * span + 2.0),
+        "ddq_ref": (-MAX_REFERENCE_ACCELERATION, MAX_REFERENCE_ACCELERATION),
+        "e": (-e, e),
+        "eps": (-2.0 * e, 2.0 * e),
     }
 
 
-def space(desc: RobotDescription) -> gym.spaces.Box:
-    """The observation Box of a description (float32, :data:`SIZE` entries)."""
+def space(
+    desc: RobotDescription, extras: tuple[np.ndarray, np.ndarray] | None = None
+) -> gym.spaces.Box:
+    """The observation Box of a description (float32, :data:`SIZE` entries), with a task's
+    ``extras`` (low, high) appended."""
     b = bounds(desc)
-    low = np.repeat([b[n][0] for n in NAMES], N_JOINTS).astype(np.float32)
-    high = np.repeat([b[n][1] for n in NAMES], N_JOINTS).astype(np.float32)
-    return gym.spaces.Box(low, high, dtype=np.float32)
+    low = np.repeat([b[n][0] for n in NAMES], N_JOINTS)
+    high = np.repeat([b[n][1] for n in NAMES], N_JOINTS)
+    if extras is not None:
+        low, high = np.concatenate([low, extras[0]]), np.concatenate([high, extras[1]])
+    return gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)

@@ -1,8 +1,10 @@
 """The command safety layer, shared by the simulation and the hardware adapter.
 
 Applied to every torque command before it reaches a backend (ros2_control's joint_limits in
-spirit): non-finite commands are refused, torques saturate at the drive's peak, and torque that
-would push a joint further past a soft limit or further above the velocity limit is removed.
+spirit): non-finite commands are refused, torques saturate at the command path's full scale
+(``drive.command_full_scale_torque``, where the MCU clamps; :mod:`delta4_env.authority`), and
+torque that would push a joint further past a soft limit or further above the velocity limit is
+removed.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ __all__ = ["FLAG_POSITION", "FLAG_TORQUE", "FLAG_VELOCITY", "SafetyLimits"]
 
 @dataclasses.dataclass(frozen=True)
 class SafetyLimits:
-    """Limits derived from a description: |tau| <= peak, soft joint band, |dq| <= max."""
+    """Limits derived from a description: |tau| <= the command's full scale, soft joint band,
+    |dq| <= max."""
 
     torque: float
     lower: float
@@ -39,12 +42,15 @@ class SafetyLimits:
         desc: RobotDescription,
         soft_margin: float = math.radians(2.0),
         torque_scale: float = 1.0,
+        torque: float | None = None,
     ) -> SafetyLimits:
-        """Soft limits ``soft_margin`` rad inside the hard ones; ``torque_scale`` for bring-up."""
+        """Soft limits ``soft_margin`` rad inside the hard ones; the torque limit ``torque``
+        (default: the command's full scale) times ``torque_scale`` (for bring-up)."""
         if not 0.0 < torque_scale <= 1.0:
             raise ValueError(f"torque_scale must be in (0, 1], got {torque_scale!r}")
+        full = desc.command_full_scale_torque if torque is None else torque
         return cls(
-            torque=desc.peak_torque * torque_scale,
+            torque=full * torque_scale,
             lower=desc.joint_lower + soft_margin,
             upper=desc.joint_upper - soft_margin,
             velocity=desc.max_joint_velocity,

@@ -20,6 +20,7 @@ import numpy as np
 from delta4_env import kinematics
 from delta4_env.description import RobotDescription
 from delta4_env.errors import UnreachablePoseError
+from delta4_env.observation import MAX_REFERENCE_ACCELERATION
 
 Derivatives = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -308,4 +309,12 @@ def joint_reference(
     ddq = kinematics.joint_accelerations(desc, x, xd, xdd, q, dq)
     if not (np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
         raise UnreachablePoseError(f"trajectory {trajectory.name!r} passes through a singularity")
+    too_fast = np.abs(ddq) > MAX_REFERENCE_ACCELERATION
+    if np.any(too_fast):
+        k, arm = np.argwhere(too_fast)[0]
+        raise UnreachablePoseError(
+            f"trajectory {trajectory.name!r}: at t = {t[k]:.4g} s joint {arm + 1} would need "
+            f"{ddq[k, arm]:.4g} rad/s^2, beyond the {MAX_REFERENCE_ACCELERATION:g} rad/s^2 the "
+            "drives can give any joint (slow it down)"
+        )
     return JointReference(t, x, q, dq, ddq)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Delta4Reach-v0 with the paper's laws: do they reach the targets? (a figure and a table)
+"""Delta4Reach-v1 with the paper's laws: do they reach the targets? (a figure and a table)
 
     python scripts/reach_demo.py [--seed 3] [--controllers ssmc,pid] [--out docs/reach.png]
 
@@ -21,7 +21,7 @@ from delta4_env.app.figures import styles
 
 
 def episode(controller: str, seed: int) -> dict[str, np.ndarray]:
-    env = gym.make("delta4_env:Delta4Reach-v0")
+    env = gym.make("delta4_env:Delta4Reach-v1")
     core = env.unwrapped
     policy = baselines.make(controller, dt=core.dt, description=core.description)
     obs, _ = env.reset(seed=seed)
@@ -45,7 +45,7 @@ def main() -> None:
     args = p.parse_args()
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     runs = {baselines.display_name(c): episode(c, args.seed) for c in names}
-    print(f"Delta4Reach-v0, seed {args.seed}: error at the end of each hold (mm / deg)")
+    print(f"Delta4Reach-v1, seed {args.seed}: error at the end of each hold (mm / deg)")
     for label, r in runs.items():
         ends = np.arange(r["segment"] - 1, len(r["t"]), r["segment"])
         cells = "  ".join(f"{r['mm'][i]:.3f} / {r['deg'][i]:+.3f}" for i in ends)
@@ -72,7 +72,7 @@ def main() -> None:
     axes[0].set_yscale("log")
     axes[0].legend()
     axes[1].set_xlabel("time (s); a new target every 1.5 s (1 s move, 0.5 s hold)")
-    fig.suptitle(f"Delta4Reach-v0: the paper's laws reach random targets (seed {args.seed})")
+    fig.suptitle(f"Delta4Reach-v1: the paper's laws reach random targets (seed {args.seed})")
     fig.savefig(args.out, dpi=100)
     print(f"wrote {args.out}")
 

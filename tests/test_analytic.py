@@ -444,8 +444,10 @@ def test_backend_interface():
     assert be.closure_error() == 0.0
     be.step(an.gravity_torque(DESC, Q_HOME, HOME))
     assert be.time == pytest.approx(1e-3)
-    with pytest.raises(NotImplementedError):
-        be.render(64, 64, None)
+    frame = be.render(64, 48, None)  # drawn by a PyBullet model of the same plant
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    be.close()
+    be.close()
     with pytest.raises(ValueError, match="shape"):
         be.reset(Q_HOME[:3], np.zeros(4), HOME)
     with pytest.raises(ValueError, match="integrator"):

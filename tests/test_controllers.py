@@ -369,9 +369,16 @@ def test_u_to_action_normalizes_by_full_scale_and_clips():
     )
     c = baselines.PID()
     assert c.full_scale_volts == load().command_full_scale_volts == 8.0
-    f = np.float32(1.3 / 3.8)  # +-8 V = +-rated torque (1.3 N*m) of a 3.8 N*m peak drive
+    # +-8 V = +-1 under the rig's authority (the command full scale, 1.3 N*m)
     np.testing.assert_allclose(
-        c.to_action(np.array([2.0, -2.0, 8.0, -8.0])), [0.25 * f, -0.25 * f, f, -f], rtol=1e-6
+        c.to_action(np.array([2.0, -2.0, 8.0, -8.0])), [0.25, -0.25, 1.0, -1.0], rtol=1e-6
+    )
+    f = np.float32(1.3 / 3.8)  # the "peak" what-if: an action of 1 = the drives' 3.8 N*m
+    what_if = baselines.PID(action_torque=load().peak_torque)
+    np.testing.assert_allclose(
+        what_if.to_action(np.array([2.0, -2.0, 8.0, -8.0])),
+        [0.25 * f, -0.25 * f, f, -f],
+        rtol=1e-6,
     )
 
 
@@ -395,8 +402,8 @@ def test_predict_single_matches_compute_and_action_map(name):
         )
     ]
     u = twin.compute(*args, DT)
-    fraction = 1.3 / 3.8  # command_full_scale_torque / peak_torque of the shipped description
-    np.testing.assert_array_equal(action, (np.clip(u / 8.0, -1, 1) * fraction).astype(np.float32))
+    # 8 V = an action of 1 (the rig's authority is the command full scale)
+    np.testing.assert_array_equal(action, np.clip(u / 8.0, -1, 1).astype(np.float32))
 
 
 @pytest.mark.parametrize("name", ["pid", "spid", "ssmc"])

@@ -1,4 +1,4 @@
-"""``Delta4Track-v0``: registration, API checkers, bad inputs, determinism, observations,
+"""``Delta4Track-v1``: registration, API checkers, bad inputs, determinism, observations,
 episode ends, reward terms, actuator faults, construction errors and rendering."""
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ def env():
 
 
 def pd_action(obs: np.ndarray) -> np.ndarray:
-    """Joint PD (Kp = 40, Kd = 0.2 on degrees, volts to the normalized action)."""
-    e = obs[20:24].astype(np.float64)
-    e_dot = obs[12:16].astype(np.float64) - obs[4:8]
-    return np.clip(np.degrees(40.0 * e + 0.2 * e_dot) / 8.0 * (1.3 / 3.8), -1.0, 1.0)
+    """Joint PD (Kp = 40, Kd = 0.2 on degrees, volts to the normalized action: 8 V = 1)."""
+    e = obs[20:24].astype(np.float64)  # observed in degrees
+    e_dot = np.degrees(obs[12:16].astype(np.float64) - obs[4:8])
+    return np.clip((40.0 * e + 0.2 * e_dot) / 8.0, -1.0, 1.0)
 
 
 def snapshot(env: Delta4TrackEnv):
@@ -51,7 +51,7 @@ def assert_unchanged(before, after) -> None:
 def test_gym_make_works_in_a_fresh_interpreter(tmp_path):
     code = (
         "import gymnasium as gym\n"
-        "env = gym.make('delta4_env:Delta4Track-v0', duration=0.01, disturbance='none')\n"
+        "env = gym.make('delta4_env:Delta4Track-v1', duration=0.01, disturbance='none')\n"
         "obs, info = env.reset(seed=0)\n"
         "obs, r, term, trunc, info = env.step(env.action_space.sample())\n"
         "print(env.spec.id, obs.shape, obs.dtype, type(env.unwrapped).__name__)\n"
@@ -61,13 +61,20 @@ def test_gym_make_works_in_a_fresh_interpreter(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip().splitlines()[-1] == "Delta4Track-v0 (28,) float32 Delta4Env"
+    assert result.stdout.strip().splitlines()[-1] == "Delta4Track-v1 (28,) float32 Delta4Env"
 
 
 def test_registered_in_the_gymnasium_registry():
-    assert "Delta4Track-v0" in gym.registry
-    assert gym.spec("Delta4Track-v0").entry_point == "delta4_env.env:Delta4Env"
-    assert gym.spec("Delta4Track-v0").kwargs == {"task": "track"}
+    assert "Delta4Track-v1" in gym.registry
+    assert gym.spec("Delta4Track-v1").entry_point == "delta4_env.env:Delta4Env"
+    assert gym.spec("Delta4Track-v1").kwargs == {"task": "track", "frame_skip": 1}
+    assert gym.spec("Delta4Track-v1").max_episode_steps == 10_000
+    assert gym.spec("Delta4Track-MuJoCo-100Hz-v1").kwargs == {
+        "task": "track",
+        "frame_skip": 10,
+        "backend": "mujoco",
+    }
+    assert gym.spec("Delta4Track-MuJoCo-100Hz-v1").max_episode_steps == 1_000
 
 
 @pytest.mark.parametrize("env_id", delta4_env.ENV_IDS)
@@ -158,8 +165,8 @@ def test_out_of_range_actions_are_clipped_to_exactly_the_bound():
             assert info_o["action_clipped"] is True
             assert info_b["action_clipped"] is False
             np.testing.assert_array_equal(info_o["torque"], info_b["torque"])
-            peak = over.description.peak_torque
-            np.testing.assert_array_equal(info_o["torque"], [peak, -peak, 0.25 * peak, peak])
+            full = over.description.command_full_scale_torque  # the rig's authority
+            np.testing.assert_array_equal(info_o["torque"], [full, -full, 0.25 * full, full])
             np.testing.assert_array_equal(obs_o, obs_b)
             assert r_o == r_b
     finally:
@@ -174,7 +181,7 @@ def test_step_before_reset_raises_a_clear_runtime_error(env):
 
 
 def test_step_before_reset_through_gym_make_is_refused():
-    wrapped = gym.make("delta4_env:Delta4Track-v0", **SHORT)
+    wrapped = gym.make("delta4_env:Delta4Track-v1", **SHORT)
     try:
         with pytest.raises(Exception, match="reset"):
             wrapped.step(np.zeros(4, dtype=np.float32))
@@ -208,7 +215,7 @@ def rollout(env: gym.Env, seed: int, steps: int) -> np.ndarray:
 
 
 def test_same_seed_gives_bit_identical_observations_with_the_paper_rig():
-    make = [gym.make("delta4_env:Delta4Track-v0", duration=0.4) for _ in range(2)]
+    make = [gym.make("delta4_env:Delta4Track-v1", duration=0.4) for _ in range(2)]
     try:
         assert make[0].unwrapped.disturbances.quantize_encoder  # paper-rig: quantized encoder
         first = rollout(make[0], 123, 300)
@@ -225,7 +232,7 @@ def test_same_seed_gives_bit_identical_observations_with_the_paper_rig():
 
 
 def test_observations_are_float32_finite_inside_the_space_and_unshared():
-    e = gym.make("delta4_env:Delta4Track-v0", duration=0.3)
+    e = gym.make("delta4_env:Delta4Track-v1", duration=0.3)
     try:
         obs, _ = e.reset(seed=1)
         seen = [obs]
@@ -260,7 +267,7 @@ def test_observation_layout_matches_the_reference(env):
         e = ref.q[k] - env.backend.joint_state()[0]
         np.testing.assert_allclose(info["tracking_error"], e, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(info["sync_error"], e - np.roll(e, -1), atol=1e-15)
-        np.testing.assert_allclose(obs[20:24], e, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(obs[20:24], np.degrees(e), rtol=1e-5, atol=1e-6)  # deg
         assert info["t"] == pytest.approx(k * 1e-3)
 
 
@@ -313,23 +320,25 @@ def test_truncated_at_the_end_of_the_trajectory():
 # ---- reward ----------------------------------------------------------------------------------
 
 
-def test_reward_terms_in_info_sum_to_the_reward():
+def test_reward_is_bounded_and_its_costs_are_in_info():
+    """r = 1 / (1 + x), x = w_t mean(e^2)/band^2 + w_s mean(eps^2)/band^2 + w_e mean(a^2)."""
     weights = {"tracking": 1.0, "sync": 0.5, "effort": 2.0}
-    e = Delta4TrackEnv(**SHORT, reward_weights=weights)
+    e = Delta4TrackEnv(**SHORT, reward_weights=weights, band=0.5)
     try:
         e.reset(seed=0)
         rng = np.random.default_rng(0)
         for _ in range(40):
             action = rng.uniform(-0.3, 0.3, 4)
             _, reward, _, _, info = e.step(action)
-            terms = info["reward_tracking"] + info["reward_sync"] + info["reward_effort"]
-            assert reward == pytest.approx(terms, rel=1e-12, abs=1e-15)
+            x = info["cost_tracking"] + info["cost_sync"] + info["cost_effort"]
+            assert reward == pytest.approx(1.0 / (1.0 + x), rel=1e-12)
+            assert 0.0 < reward <= 1.0
             deg_e = np.degrees(info["tracking_error"])
             deg_eps = np.degrees(info["sync_error"])
-            assert info["reward_tracking"] == pytest.approx(-1.0 * deg_e @ deg_e, rel=1e-9)
-            assert info["reward_sync"] == pytest.approx(-0.5 * deg_eps @ deg_eps, rel=1e-9)
-            assert info["reward_effort"] == pytest.approx(-2.0 * action @ action, rel=1e-12)
-        assert info["reward_tracking"] < 0 and info["reward_sync"] < 0
+            assert info["cost_tracking"] == pytest.approx(np.mean(deg_e**2) / 0.25, rel=1e-9)
+            assert info["cost_sync"] == pytest.approx(0.5 * np.mean(deg_eps**2) / 0.25, rel=1e-9)
+            assert info["cost_effort"] == pytest.approx(2.0 * np.mean(action**2), rel=1e-9)
+        assert info["cost_tracking"] > 0 and info["cost_sync"] > 0
     finally:
         e.close()
 
@@ -350,7 +359,7 @@ def test_actuator_fault_halves_joint_2_from_its_start_time():
         faulty.reset(seed=0)
         nominal.reset(seed=0)
         action = np.array([0.2, 0.3, -0.1, 0.15])
-        peak = faulty.description.peak_torque
+        peak = faulty.action_torque  # N*m per unit action (the rig's authority)
         for k in range(30):
             t_start = k * faulty.dt  # the step that starts at t applies the fault if t >= 0.01
             *_, info_f = faulty.step(action)

@@ -24,7 +24,7 @@ def test_the_law_and_its_units():
     obs = np.zeros(observation.SIZE)
     obs[observation.Q], obs[observation.DQ], obs[observation.Q_REF] = q, dq, q_ref
     action, _ = pd.predict(obs)
-    expected = np.clip((10 * (q_ref - q) - 0.5 * dq) / DESC.peak_torque, -1, 1)
+    expected = np.clip((10 * (q_ref - q) - 0.5 * dq) / DESC.command_full_scale_torque, -1, 1)
     np.testing.assert_allclose(action, expected, rtol=1e-6)
     batch, _ = pd.predict(np.stack([obs, obs]))
     np.testing.assert_allclose(batch, np.stack([action, action]))

@@ -71,12 +71,12 @@ def test_copies_before_reset_and_of_gym_make_wrappers():
     fresh = Delta4TrackEnv(backend="analytic", duration=0.1)
     twin = copy.deepcopy(fresh)
     np.testing.assert_array_equal(twin.reset(seed=1)[0], fresh.reset(seed=1)[0])
-    wrapped = gym.make("delta4_env:Delta4Track-v0", backend="analytic", duration=0.1)
+    wrapped = gym.make("delta4_env:Delta4Track-v1", backend="analytic", duration=0.1)
     wrapped.reset(seed=2)
     wrapped.step(np.zeros(4, dtype=np.float32))
     for other in (copy.deepcopy(wrapped), pickle.loads(pickle.dumps(wrapped))):
         assert other.unwrapped is not wrapped.unwrapped and other.unwrapped._k == 1
-        assert other.unwrapped.spec.id == "Delta4Track-v0"
+        assert other.unwrapped.spec.id == "Delta4Track-v1"
         a, b = wrapped.unwrapped.backend.joint_state()[0], other.unwrapped.backend.joint_state()[0]
         np.testing.assert_array_equal(a, b)
         other.close()
@@ -85,7 +85,7 @@ def test_copies_before_reset_and_of_gym_make_wrappers():
 
 
 def test_the_reach_task_copies_too():
-    env = gym.make("delta4_env:Delta4Reach-v0", backend="analytic")
+    env = gym.make("delta4_env:Delta4Reach-v1", backend="analytic")
     env.reset(seed=4)
     for _ in range(20):
         env.step(np.zeros(4, dtype=np.float32))
@@ -100,13 +100,29 @@ def test_the_reach_task_copies_too():
     env.close()
 
 
-def test_what_cannot_be_copied_is_a_clear_type_error():
+def test_the_callers_pickler_decides_what_can_be_pickled():
+    """A local function as the trajectory: the standard pickle refuses it with its own error,
+    cloudpickle (the caller's pickler, e.g. a SubprocVecEnv's) pickles the env; a deep copy
+    shares it (immutable)."""
+    import cloudpickle
+
     env = Delta4TrackEnv(
         backend="analytic", duration=0.1, trajectory=lambda t: (0.0, 0.0, -0.5, 0.0)
     )
-    with pytest.raises(TypeError, match="cannot be pickled: its trajectory argument"):
+    env.reset(seed=3)
+    env.step(np.zeros(4))
+    with pytest.raises((pickle.PicklingError, AttributeError, TypeError), match="local"):
         pickle.dumps(env)
-    copy.deepcopy(env).close()  # a local function is fine in a deep copy (shared, immutable)
+    clone = cloudpickle.loads(cloudpickle.dumps(env))
+    assert clone._k == 1
+    np.testing.assert_array_equal(clone.backend.joint_state()[0], env.backend.joint_state()[0])
+    clone.close()
+    copy.deepcopy(env).close()
+    env.close()
+
+
+def test_what_cannot_be_copied_is_a_clear_type_error():
+    env = Delta4TrackEnv(backend="analytic", duration=0.1)
     env.close()
     with pytest.raises(TypeError, match="closed delta4 environment cannot be deep-copied"):
         copy.deepcopy(env)

@@ -160,7 +160,7 @@ def test_features_are_bounded_float32_and_scaled():
     big = f(np.full((3, 28), 1e6))
     assert np.all(np.abs(big) <= 10.0) and big.shape == (3, 24)
     e = np.zeros(28)
-    e[20] = np.radians(0.1)  # 0.1 deg of tracking error on joint 1 -> 1.0
+    e[20] = 0.1  # the observation's errors are in degrees: 0.1 deg on joint 1 -> 1.0
     assert f(e)[0] == pytest.approx(1.0)
     env.close()
 

@@ -24,12 +24,12 @@ def test_flags_are_distinct_bits():
 def test_from_description_derives_the_limits():
     desc = description.load()
     limits = SafetyLimits.from_description(desc)
-    assert limits.torque == desc.peak_torque
+    assert limits.torque == desc.command_full_scale_torque  # where the MCU clamps
     assert limits.lower == pytest.approx(desc.joint_lower + math.radians(2.0))
     assert limits.upper == pytest.approx(desc.joint_upper - math.radians(2.0))
     assert limits.velocity == desc.max_joint_velocity
     half = SafetyLimits.from_description(desc, soft_margin=0.1, torque_scale=0.5)
-    assert half.torque == 0.5 * desc.peak_torque
+    assert half.torque == 0.5 * desc.command_full_scale_torque
     assert half.upper == pytest.approx(desc.joint_upper - 0.1)
     for bad in (0.0, -0.5, 1.5):
         with pytest.raises(ValueError, match="torque_scale"):

@@ -1,4 +1,4 @@
-"""The Task layer: Delta4Reach-v0 is a Task class and its registration, and the paper's laws
+"""The Task layer: Delta4Reach-v1 is a Task class and its registration, and the paper's laws
 act on it unchanged (they track the task's q_ref)."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from delta4_env.tasks.reach import ReachTask
 
 def run_reach(controller: str, seed: int, backend: str = "pybullet", **options):
     """Roll ``controller`` over one Reach episode: per target, the error when its hold ends."""
-    env = gym.make("delta4_env:Delta4Reach-v0", backend=backend, **options)
+    env = gym.make("delta4_env:Delta4Reach-v1", backend=backend, **options)
     policy = baselines.make(controller, dt=env.unwrapped.dt, description=env.unwrapped.description)
     obs, _ = env.reset(seed=seed)
     task = env.unwrapped.task
@@ -39,8 +39,10 @@ def run_reach(controller: str, seed: int, backend: str = "pybullet", **options):
 
 
 def test_every_registered_task_has_a_gymnasium_id():
-    assert set(delta4_env.ENV_IDS) == {task_class(n).env_id for n in TASKS.names()}
-    assert {"Delta4Track-v0", "Delta4Reach-v0"} <= set(delta4_env.ENV_IDS)
+    bases = {task_class(n).env_id for n in TASKS.names()}
+    assert {i.split("-")[0] for i in delta4_env.ENV_IDS} == bases
+    assert len(delta4_env.ENV_IDS) == 8 * len(bases)  # 4 backend variants x 2 agent rates
+    assert {"Delta4Track-v1", "Delta4Reach-v1"} <= set(delta4_env.ENV_IDS)
 
 
 @pytest.mark.parametrize("controller", ["ssmc", "pid"])
@@ -54,7 +56,7 @@ def test_a_classical_law_reaches_every_target(controller: str):
 
 
 def test_reach_draws_its_targets_from_the_seed():
-    env = gym.make("delta4_env:Delta4Reach-v0", backend="analytic")
+    env = gym.make("delta4_env:Delta4Reach-v1", backend="analytic")
     try:
         env.reset(seed=0)
         a = env.unwrapped.task.waypoints.copy()

@@ -15,6 +15,6 @@ policy_kwargs:
   log_std_init: -1.0
 # ours
 horizon_s: 0.2
-reward_scale: 10.0
+reward_scale: 40.0  # x the mean step cost (deg^2 per joint, band 1 deg): 10 x the old sum over joints
 reward_clip: 20.0
 torch_threads: 1

@@ -13,7 +13,7 @@ policy_kwargs:
   net_arch: [64, 64]
 # ours
 horizon_s: 0.2
-reward_scale: 10.0
+reward_scale: 40.0  # x the mean step cost (deg^2 per joint, band 1 deg): 10 x the old sum over joints
 reward_clip: 20.0
 init_log_std: -1.0
 torch_threads: 1

@@ -17,8 +17,11 @@ from agents.residual_wrapper import ResidualWrapper
 
 
 class TrainingReward(gym.Wrapper):
-    """The learner's reward: ``scale`` x the mean inner-step env reward, clipped at ``-clip``;
-    a termination (joint limit, broken loop) costs the worst return left, ``-clip / (1-gamma)``.
+    """The learner's reward: ``-scale`` x the mean inner-step cost of the task, clipped at
+    ``-clip``; a termination (joint limit, broken loop) costs the worst return left,
+    ``-clip / (1-gamma)``. The cost of a step is the x of the task's reward r = 1 / (1 + x)
+    (docs/environment.md): for tracking, mean_j e_j^2 + mean_j eps_j^2 in deg^2 (band 1 deg),
+    the residual's quadratic objective, which the bounded env reward would flatten.
 
     ``rate_weight`` > 0 also charges ``rate_weight * |r_t - r_{t-1}|^2`` for the change of the
     residual between decisions: a residual that follows sensor noise (the encoder's
@@ -50,7 +53,8 @@ class TrainingReward(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info["env_reward"] = reward
         n = max(1, int(info.get("inner_steps", self.per_step)))
-        r = max(self.scale * float(reward) / n, -self.clip) if math.isfinite(reward) else -self.clip
+        cost = float(info.get("inner_cost", math.inf))
+        r = max(-self.scale * cost / n, -self.clip) if math.isfinite(cost) else -self.clip
         residual = info.get("residual")
         if self.rate_weight and residual is not None:
             if self._last is not None:
@@ -137,7 +141,8 @@ def reward_weights(hyper: dict[str, Any]) -> dict[str, float]:
 
 
 def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
-    """The Delta4Track env (or trajectory pool) one training process steps."""
+    """The Delta4Track env one training process steps (a pool of trajectories when
+    ``random_trajectories`` > 0: the task draws one per episode)."""
     from delta4_env.env import Delta4TrackEnv
 
     kwargs = {
@@ -149,14 +154,14 @@ def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
     }
     if config.random_trajectories <= 0.0:
         return Delta4TrackEnv(trajectory=config.trajectory, **kwargs)
-    from agents.trajectories import TrajectoryPoolEnv, random_trajectory
+    from agents.trajectories import random_trajectory
     from delta4_env.description import load
 
     rng = np.random.default_rng([config.seed, rank, 7])
     pool = [random_trajectory(rng, load(config.description)) for _ in range(config.random_pool)]
     p = config.random_trajectories
     weights = [1.0 - p] + [p / len(pool)] * len(pool)
-    return TrajectoryPoolEnv([config.trajectory, *pool], weights, kwargs)
+    return Delta4TrackEnv(trajectory=[config.trajectory, *pool], weights=weights, **kwargs)
 
 
 def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callable[[], gym.Env]:
@@ -174,7 +179,7 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
         )
         env = TrainingReward(
             env,
-            hyper.get("reward_scale", 10.0),
+            hyper.get("reward_scale", 40.0),
             hyper.get("reward_clip", 20.0),
             gamma,
             config.rate_divider,

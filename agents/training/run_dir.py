@@ -15,6 +15,8 @@ from agents.config import ConfigError, TrainConfig
 from agents.residual_policy import FORMAT, metadata_path
 from agents.training import atomic, checkpoint
 from agents.training.atomic import write_text
+from delta4_env.authority import DEFAULT_AUTHORITY, Authority, authority
+from delta4_env.description import load as load_description
 from delta4_env.evaluation import METRIC_COLUMNS
 
 log = logging.getLogger(__name__)
@@ -114,6 +116,11 @@ def _check_resume(config: TrainConfig, out: Path) -> TrainConfig:
     return saved
 
 
+def training_authority(config: TrainConfig) -> Authority:
+    """The authority the training env ran under: the rig's (the env's default)."""
+    return authority(DEFAULT_AUTHORITY, load_description(config.description))
+
+
 def model_metadata(
     config: TrainConfig,
     model: Any,
@@ -133,6 +140,7 @@ def model_metadata(
         "feature_groups": list(config.features),
         "critic_feature_groups": config.observation_groups(),
         "control_hz": 1000.0,
+        "authority": training_authority(config).as_dict(),
         "seed": config.seed,
         "steps": int(model.num_timesteps),
         "inner_steps": int(model.num_timesteps) * config.rate_divider,

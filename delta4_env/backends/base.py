@@ -36,6 +36,11 @@ The contract (each point is checked for every registered backend by
 - :attr:`simulated` is honoured by the env: a real robot (``simulated = False``) gets no
   simulated sensor model (quantization, velocity differencing, noise); it brings its own.
 - :meth:`close` releases everything; a second call is a no-op.
+- :attr:`render_modes`: the env render modes the backend serves (the env's ``metadata`` and its
+  refusal of another mode come from it).
+- **State copies** (optional, :attr:`copies_state`): :meth:`get_state` returns the engine's
+  whole state as plain data, :meth:`set_state` puts a backend reset into the same episode
+  there, after which both step on bit for bit alike (the env's ``deepcopy`` and ``pickle``).
 
 The plant (friction, ripple, model error, payload, an external force) lives in the backend;
 sensor and actuator disturbances are applied by the env.
@@ -212,6 +217,10 @@ class Backend(abc.ABC):
     argument: ClassVar[str | None] = None
     #: How the spec is written in help texts, e.g. "serial:PORT" (default: the name).
     usage: ClassVar[str | None] = None
+    #: The env render modes this backend serves ("rgb_array", "human").
+    render_modes: ClassVar[tuple[str, ...]] = ()
+    #: True when :meth:`get_state` / :meth:`set_state` copy the whole engine state.
+    copies_state: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -330,6 +339,14 @@ class Backend(abc.ABC):
         """What a user needs to trust the episode beyond the metrics (e.g. a serial link's
         frame counts); JSON-serializable, empty by default."""
         return {}
+
+    def get_state(self) -> Any:
+        """The engine's whole state as plain data (see :attr:`copies_state`)."""
+        raise NotImplementedError(f"backend {self.name!r} does not copy its state")
+
+    def set_state(self, state: Any) -> None:
+        """Continue from ``state`` of :meth:`get_state` (after a reset into the same episode)."""
+        raise NotImplementedError(f"backend {self.name!r} does not copy its state")
 
     def close(self) -> None:
         """Release resources; calling it twice is a no-op."""

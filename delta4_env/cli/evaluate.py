@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         env.close()
     record = {
         "controller": args.controller,
-        "trajectory": env.trajectory.name,
+        "trajectory": env.task.label,
         "backend": args.backend,
         "duration_s": round(result.duration_s, 9),
         "steps": result.steps,

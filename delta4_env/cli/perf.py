@@ -5,7 +5,7 @@ preset, the paper circle), in interleaved blocks (medians; a load change on a sh
 hits every figure alike), every block the same closed-loop motion (the circle from
 ``reset(seed=0)``):
 
-- ``env_steps_per_s``: ``Delta4Track-v0`` with a lean compiled joint PD in the loop;
+- ``env_steps_per_s``: ``Delta4Track-v1`` with a lean compiled joint PD in the loop;
 - ``raw_physics_steps_per_s``: the engine alone, **timed inside that loop**: each physics
   step of the backend's engine (its ``engine_step`` attribute: PyBullet's ``stepSimulation``,
   MuJoCo's ``mj_step``; a backend without one: its whole ``_step``) is timed on the real
@@ -197,7 +197,7 @@ def _vector_rate(
         import delta4_env  # noqa: F401  (registers the id in the worker)
 
         return gym.make(
-            "delta4_env:Delta4Track-v0",
+            "delta4_env:Delta4Track-v1",
             backend=backend,
             disturbance=disturbance,
             description=description,

@@ -57,7 +57,8 @@ def _gain(name: str, value: Any) -> float:
 
 class JointPD:
     """tau = kp e + kd e_dot + ki I, I <- clip(I + e dt, +-integral_limit), as a normalized
-    action tau / peak torque clipped to [-1, 1]. Gains in N*m/rad, N*m*s/rad, N*m/(rad*s).
+    action tau / the env's authority (``action_torque``, default the command full scale) clipped
+    to [-1, 1]. Gains in N*m/rad, N*m*s/rad, N*m/(rad*s).
 
     Defaults: the paper's PID proportional and derivative gains (Table 1: 40 V/deg, 0.2 V s/deg)
     through the units reading of the description (command full scale), no integral.
@@ -75,6 +76,7 @@ class JointPD:
         kd: float | None = None,
         ki: float = 0.0,
         integral_limit: float = 0.01,
+        action_torque: float | None = None,
     ) -> None:
         self.description = load() if description is None else description
         d = self.description
@@ -84,7 +86,8 @@ class JointPD:
         self.ki = _gain("ki", ki)
         self.integral_limit = _gain("integral_limit", integral_limit)
         self.dt = float(dt)
-        self._peak = float(d.peak_torque)
+        # N*m per unit action: the env's authority (default the drive's command full scale)
+        self._peak = float(d.command_full_scale_torque if action_torque is None else action_torque)
         self.reset()
 
     def reset(self) -> None:
@@ -109,7 +112,7 @@ class JointPD:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """SB3 predictor: observation (SIZE,) or (n, SIZE) -> normalized action(s)."""
-        obs = np.asarray(observation_, dtype=np.float64)
+        obs = np.asarray(observation_, dtype=np.float64)[..., : observation.SIZE]  # no extras
         if episode_start is not None and np.any(episode_start):
             self.reset()
         if not self.ki:  # a plain PD: one compiled call, a single observation or a batch

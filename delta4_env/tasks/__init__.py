@@ -1,7 +1,7 @@
 """Tasks by name, from the entry-point group ``delta4.tasks`` (see :mod:`.base`).
 
 Each registered task becomes a Gymnasium id (:attr:`Task.env_id`) when :mod:`delta4_env` is
-imported: ``track`` is ``Delta4Track-v0``, ``reach`` is ``Delta4Reach-v0``.
+imported: ``track`` is ``Delta4Track-v1``, ``reach`` is ``Delta4Reach-v1``.
 """
 
 from __future__ import annotations

@@ -1,30 +1,45 @@
-"""``Delta4Track-v0``: track a Cartesian trajectory (the paper's experiment, eq 36 by default).
+"""``Delta4Track``: track a Cartesian trajectory (the paper's experiment, eq 36 by default).
 
-Reward: -(w_track |e|^2 + w_sync |eps|^2 + w_effort |a|^2) with e = q_ref - q and eps = H e
-(eq 7) in degrees, the unit of the paper's Tables 2 and 3; each term is in ``info``
-(``reward_tracking``, ``reward_sync``, ``reward_effort``). The reference is computed once, at
-construction (IK eq 3 and its exact derivatives); every episode replays it.
+Reward of a control step (docs/environment.md, "Rewards"):
+
+    r = 1 / (1 + x),   x = w_track mean_j(e_j^2) / b^2 + w_sync mean_j(eps_j^2) / b^2
+                           + w_effort mean_j(a_j^2)
+
+with e = q_ref - q and eps = H e (eq 7) the true errors in degrees, b = ``band`` (1 deg) and a
+the applied action. A step tracking within the band earns ~1 (SSMC on the circle: 0.99), a
+failing one ~0; the env's terminations earn nothing from then on. The terms x_track, x_sync,
+x_effort are in ``info`` (``cost_tracking``, ``cost_sync``, ``cost_effort``).
+
+``trajectory`` is one trajectory or a pool of them (a sequence; ``weights`` for the draw): the
+joint reference of each is computed once, at construction (IK eq 3 and its exact
+derivatives); each episode draws one from the env's seeded generator (a pool of one draws
+nothing, so a single trajectory's episodes are the same as ever).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from delta4_env.description import RobotDescription
-from delta4_env.tasks.base import DEG2, Task, check_weight
+from delta4_env.errors import ArgumentError
+from delta4_env.tasks.base import DEG2, StepSignals, Task, bounded, check_weight
 from delta4_env.trajectories import JointReference, Trajectory, joint_reference, resolve
 
 if TYPE_CHECKING:
     from delta4_env.backends.base import Backend
 
+#: The error (deg RMS over the joints) at which a step's reward is 0.5 x its best.
+DEFAULT_BAND_DEG = 1.0
+
 
 @dataclasses.dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms: squared tracking error and synchronization error (deg^2)
-    and squared normalized action."""
+    """Weights of the cost terms: tracking and synchronization errors (per ``band``^2) and the
+    squared normalized action."""
 
     tracking: float = 1.0
     sync: float = 1.0
@@ -32,47 +47,115 @@ class RewardWeights:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, check_weight(f.name, getattr(self, f.name)))
+            object.__setattr__(
+                self, f.name, check_weight(f"{f.name} weight", getattr(self, f.name))
+            )
 
 
 class TrackTask(Task):
-    """Follow ``trajectory`` (a built-in name, a :class:`Trajectory` or a callable) for
-    ``duration`` s (default: its period)."""
+    """Follow ``trajectory`` (a built-in name, a :class:`Trajectory`, a callable, or a pool of
+    them) for ``duration`` s (default: the drawn trajectory's period)."""
 
     name: ClassVar[str] = "track"
-    env_id: ClassVar[str] = "Delta4Track-v0"
+    env_id: ClassVar[str] = "Delta4Track"
 
     def __init__(
         self,
         description: RobotDescription,
         dt: float,
         *,
-        trajectory: str | Trajectory = "circle",
+        trajectory: Any = "circle",
         duration: float | None = None,
         reward_weights: RewardWeights | dict[str, float] | None = None,
+        band: float = DEFAULT_BAND_DEG,
+        weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__(description, dt)
-        self.trajectory = resolve(trajectory)
-        self.duration = float(self.trajectory.period if duration is None else duration)
+        specs = list(trajectory) if _is_pool(trajectory) else [trajectory]
+        if not specs:
+            raise ArgumentError(
+                "trajectory", "must name at least one trajectory, got an empty pool"
+            )
+        self.pool: tuple[Trajectory, ...] = tuple(resolve(s) for s in specs)
+        self.weights = _draw_weights(weights, len(self.pool))
         if isinstance(reward_weights, dict):
             reward_weights = RewardWeights(**reward_weights)
         self.reward_weights = reward_weights or RewardWeights()
+        self.band = check_weight("band", band)
+        if self.band <= 0:
+            raise ArgumentError("band", f"must be an error > 0 deg, got {band!r}")
         w = self.reward_weights
-        self._weights = (w.tracking * DEG2, w.sync * DEG2, w.effort)
-        self._reference = joint_reference(description, self.trajectory, self.duration, self.dt)
+        scale = DEG2 / (4.0 * self.band**2)  # mean over the joints, per band^2
+        self._weights = (w.tracking * scale, w.sync * scale, w.effort / 4.0)
+        self._references = tuple(
+            joint_reference(
+                description, traj, float(traj.period if duration is None else duration), self.dt
+            )
+            for traj in self.pool
+        )
+        self._index = 0
+        self._reference = self._references[0]
+
+    @classmethod
+    def default_duration(cls) -> float:
+        """The default trajectory's period (the paper's circle: 10 s)."""
+        return float(resolve("circle").period)
+
+    @property
+    def trajectory(self) -> Trajectory:
+        """The current episode's trajectory (the first of the pool before any reset)."""
+        return self.pool[self._index]
+
+    @property
+    def label(self) -> str:
+        return self.trajectory.name
 
     def reset(self, rng: np.random.Generator) -> JointReference:
-        """The same reference every episode (the trajectory draws nothing)."""
-        return self.reference
+        """The drawn trajectory's reference (a pool of one draws nothing from ``rng``)."""
+        if len(self.pool) > 1:
+            self._index = int(rng.choice(len(self.pool), p=self.weights))
+        self._reference = self._references[self._index]
+        return self._reference
 
     def reward(
-        self, k: int, e2: float, eps2: float, a2: float, backend: Backend
+        self, k: int, signals: StepSignals, backend: Backend
     ) -> tuple[float, dict[str, Any]]:
+        return self._score(signals)
+
+    def rewards(
+        self, k: np.ndarray, signals: StepSignals, slots: Any, poses: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """:meth:`reward` of a batch, in one expression (the same arithmetic)."""
+        return self._score(signals)
+
+    def _score(self, signals: StepSignals) -> tuple[Any, dict[str, Any]]:
+        """(1 / (1 + x), the cost terms) of floats or of arrays alike."""
         w_track, w_sync, w_effort = self._weights
-        r_track, r_sync, r_effort = -w_track * e2, -w_sync * eps2, -w_effort * a2
-        terms = {"reward_tracking": r_track, "reward_sync": r_sync, "reward_effort": r_effort}
-        reward = r_track + r_sync + r_effort
-        return (reward if reward > -1e12 else -1e12), terms  # also maps NaN to -1e12
+        x_track, x_sync = w_track * signals.e2, w_sync * signals.eps2
+        x_effort = w_effort * signals.a2
+        terms = {"cost_tracking": x_track, "cost_sync": x_sync, "cost_effort": x_effort}
+        return bounded(x_track + x_sync + x_effort), terms
+
+    @property
+    def references(self) -> tuple[JointReference, ...]:
+        """The pool's joint references (one per trajectory, computed at construction)."""
+        return self._references
 
 
-__all__ = ["RewardWeights", "TrackTask"]
+def _is_pool(spec: Any) -> bool:
+    return isinstance(spec, list | tuple)
+
+
+def _draw_weights(weights: Sequence[float] | None, n: int) -> np.ndarray | None:
+    """Normalized draw probabilities of a pool of ``n`` (None: uniform)."""
+    if weights is None:
+        return None
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ArgumentError(
+            "weights", f"must be {n} finite numbers >= 0 with a positive sum, got {weights!r}"
+        )
+    return w / w.sum()
+
+
+__all__ = ["DEFAULT_BAND_DEG", "RewardWeights", "TrackTask"]

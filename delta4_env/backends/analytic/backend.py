@@ -3,6 +3,8 @@ and its timing helpers (``python -m delta4_env.backends.analytic``)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from delta4_env import kinematics
@@ -23,6 +25,8 @@ class AnalyticBackend(Backend):
 
     name = "analytic"
     simulated = True
+    render_modes = ("rgb_array",)  # through a PyBullet model of the same plant (render())
+    copies_state = True
 
     def __init__(
         self,
@@ -36,6 +40,7 @@ class AnalyticBackend(Backend):
         super().__init__(plant, control_dt, substeps, render_mode=render_mode)
         self._batch = AnalyticBatch(plant, 1, control_dt, substeps, integrator=integrator)
         self._plant_changed(plant)
+        self._painter: Any = None  # the PyBullet model that draws frames, made on first use
 
     def _plant_changed(self, previous: PlantConfig) -> None:
         """The kernel's parameter row is rebuilt from the new plant (friction, ripple phases,
@@ -67,8 +72,38 @@ class AnalyticBackend(Backend):
     def closure_error(self) -> float | None:
         return 0.0
 
+    def get_state(self) -> dict[str, Any]:
+        b = self._batch
+        return {
+            "q": b._q[0].copy(),
+            "dq": b._dq[0].copy(),
+            "x": b._x[0].copy(),
+            "trig": b._trig[0].copy(),
+            "status": int(b._status[0]),
+            "steps": int(b.steps),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        b = self._batch
+        b._q[0], b._dq[0], b._x[0] = state["q"], state["dq"], state["x"]
+        b._trig[0], b._status[0], b.steps = state["trig"], state["status"], state["steps"]
+
+    def render(self, width: int, height: int, path_points: np.ndarray | None) -> np.ndarray:
+        """An RGB frame of the current state drawn by a PyBullet model of the same plant (its
+        TinyRenderer, headless): the arms at q, the platform at the analytic model's pose."""
+        if self._painter is None:
+            from delta4_env.backends.pybullet.backend import PyBulletBackend
+
+            self._painter = PyBulletBackend(self.plant, self.control_dt, render_mode="rgb_array")
+        q, _ = self.joint_state()
+        self._painter.reset(q, np.zeros(4), self.platform_pose(), plant=self.plant)
+        return self._painter.render(width, height, path_points)
+
     def close(self) -> None:
-        """Nothing to release (no process, no files)."""
+        """Releases the frame painter, if one was made (no process, no files otherwise)."""
+        if self._painter is not None:
+            self._painter.close()
+            self._painter = None
 
 
 # ---- timing ---------------------------------------------------------------------------------

@@ -158,6 +158,16 @@ class AnalyticBatch:
         compiled kernel reads one parameter row per robot)."""
         return cls(plants, None, control_dt, substeps, integrator=integrator, strict=strict)
 
+    def set_row(self, i: int, plant: PlantConfig) -> None:
+        """Make ``plant`` robot ``i``'s truth in the compiled kernel only (an episode's draws,
+        e.g. its ripple phases, on a plant of the same description as before): O(1), for a
+        batch that resets its robots one by one. :attr:`plants` is not updated."""
+        if plant.description is not self.plants[i].description and plant.description != (
+            self.plants[i].description
+        ):
+            raise ValueError("set_row: the plant's description differs: use set_plant")
+        self._prm[i] = kernel_parameters(plant)
+
     def set_plant(self, i: int, plant: PlantConfig) -> None:
         """Make ``plant`` robot ``i``'s truth (its state is kept: reset it next)."""
         if not isinstance(plant, PlantConfig):

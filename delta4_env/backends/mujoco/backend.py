@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -96,6 +97,8 @@ class MuJoCoBackend(Backend):
     """
 
     name = "mujoco"
+    render_modes = ("rgb_array",)
+    copies_state = True
 
     def __init__(
         self,
@@ -288,6 +291,19 @@ class MuJoCoBackend(Backend):
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         return self._q_view.copy(), self._dq_view.copy()
+
+    def get_state(self) -> dict[str, Any]:
+        """MuJoCo's integration state (``mj_getState``, ``mjSTATE_INTEGRATION``: time, qpos,
+        qvel, activations, warm start, applied forces) and the backend's clock."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, state, spec)
+        return {"physics": state, "time": self._time}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.model, self.data, np.asarray(state["physics"]), spec)
+        self._time = float(state["time"])
 
     @property
     def time(self) -> float:

@@ -70,6 +70,7 @@ class PyBulletBackend(Backend):
     """The closed-chain model, stepped at ``control_dt / substeps``."""
 
     name = "pybullet"
+    render_modes = ("rgb_array", "human")
 
     def __init__(
         self,

@@ -43,5 +43,6 @@ class GravityPD:
         self._pose, _ = kinematics.forward(self.description, q, self._pose)
         tau = gravity_torque(self.description, q, self._pose)
         tau = tau + self.kp * (obs["q_ref"] - q) + self.kd * (obs["dq_ref"] - dq)
-        action = np.clip(tau / self.description.peak_torque, -1.0, 1.0)
+        # an action of 1 commands the rig's authority, the drives' command full scale
+        action = np.clip(tau / self.description.command_full_scale_torque, -1.0, 1.0)
         return action.astype(np.float32), state
