@@ -29,6 +29,9 @@ DEFAULT_ALPHA = 0.3
 #: Residual held for this many 1 kHz steps (100 Hz): measured in docs/residual-rl.md.
 DEFAULT_RATE_DIVIDER = 10
 
+#: Most envs of an analytic training batch (``--n-envs``; one process steps them all).
+MAX_BATCH_ENVS = 4096
+
 #: Keys of the YAML files that are ours, not SB3's.
 OWN_KEYS = (
     "horizon_s",  # discount horizon in seconds: gamma = exp(-agent_dt / horizon_s)
@@ -95,8 +98,11 @@ class TrainConfig:
         _number(self.alpha, "--alpha", 0.0, 2.0, low_open=True)
         _int(self.rate_divider, "--rate-divider", 1, MAX_RATE_DIVIDER, " (1 kHz control steps)")
         if self.n_envs is not None:
-            cpus = os.cpu_count() or 1
-            _int(self.n_envs, "--n-envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
+            if self.backend == "analytic":  # one batched kernel in one process
+                _int(self.n_envs, "--n-envs", 1, MAX_BATCH_ENVS, " (robots of one batch)")
+            else:
+                cpus = os.cpu_count() or 1
+                _int(self.n_envs, "--n-envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
         _number(self.random_trajectories, "--random-trajectories", 0.0, 1.0)
         _int(self.random_pool, "random_pool", 1, 1000)
         _int(self.eval_freq, "--eval-freq", 0, None, " (0: no evaluations)")

@@ -89,7 +89,7 @@ class ResidualFeatures:
         keep = np.concatenate(
             [np.arange(4 * GROUPS.index(g), 4 * GROUPS.index(g) + 4) for g in self.groups]
         )
-        self._At = np.ascontiguousarray(A[keep].T)
+        self._A = np.ascontiguousarray(A[keep])  # (features, 28)
         self._b = b[keep]
         self.observation_space = gym.spaces.Box(-BOUND, BOUND, shape=(self.size,), dtype=np.float32)
 
@@ -99,7 +99,11 @@ class ResidualFeatures:
             raise ValueError(
                 f"observation must have {obs_layout.SIZE} entries in its last axis, got {obs.shape}"
             )
-        out = obs @ self._At + self._b
+        # an elementwise product summed over each row's contiguous 28 entries: the same
+        # operations in the same order for one observation and for a batch (a BLAS matmul
+        # would sum a batch in another order, and env i of a batch would differ from a
+        # single env in the last bit)
+        out = np.sum(obs[..., None, :] * self._A, axis=-1) + self._b
         np.clip(out, -BOUND, BOUND, out=out)
         return out.astype(np.float32)
 

@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from agents import features as feat
 from agents.residual_wrapper import check_alpha, check_rate_divider
 from delta4_env.authority import Authority
+from delta4_env.control.mixing import mix_batch, residual_offset
 from delta4_env.description import RobotDescription
 from delta4_env.disturbances import Disturbances
 from delta4_env.tasks.base import Task
@@ -73,6 +74,7 @@ class ResidualBatchVecEnv(VecEnv):
         self.description = description
         self.dt = control_dt * self.rate_divider
         action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.render_mode = None
         super().__init__(n, self.features.observation_space, action_space)
         self._env_obs = np.zeros((n, self.batch.out[0].shape[1]), dtype=np.float32)
         self._fresh = np.ones(n, dtype=np.bool_)  # the base law's rows to reset
@@ -111,7 +113,7 @@ class ResidualBatchVecEnv(VecEnv):
         if not np.isfinite(r).all():
             raise ValueError("actions must be finite")
         residual = np.clip(r, -1.0, 1.0)
-        offset = self.alpha * residual
+        offset = residual_offset(self.alpha, residual)
         cost = np.zeros(n)
         inner = np.zeros(n, dtype=np.int64)
         terminated = np.zeros(n, dtype=np.bool_)
@@ -122,9 +124,8 @@ class ResidualBatchVecEnv(VecEnv):
         for _ in range(self.rate_divider):
             base_action, _ = self.base.predict(self._env_obs, episode_start=self._fresh)
             self._fresh[:] = False
-            raw = np.asarray(base_action, dtype=np.float64) + offset
-            applied = np.clip(raw, -1.0, 1.0)
-            clipped |= active & np.any(applied != raw, axis=1)
+            applied, was_clipped = mix_batch(base_action, offset)
+            clipped |= active & was_clipped
             res = self.batch.step(applied, active)
             go = res.stepped
             rew = res.reward[go]

@@ -140,20 +140,16 @@ def reward_weights(hyper: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
-    """The Delta4Track env one training process steps (a pool of trajectories when
-    ``random_trajectories`` > 0: the task draws one per episode)."""
-    from delta4_env.env import Delta4TrackEnv
-
-    kwargs = {
-        "backend": config.backend,
-        "disturbance": config.disturbance,
+def _trajectory_options(config: TrainConfig, rank: int) -> dict[str, Any]:
+    """The tracking task's options of a training env: the trajectory (or a pool of the run's
+    trajectory and ``random_pool`` random ones, drawn per episode with probability
+    ``random_trajectories``), the duration and the training reward weights."""
+    options: dict[str, Any] = {
         "duration": config.duration,
-        "description": config.description,
         "reward_weights": reward_weights(config.hyperparameters),
     }
     if config.random_trajectories <= 0.0:
-        return Delta4TrackEnv(trajectory=config.trajectory, **kwargs)
+        return {"trajectory": config.trajectory, **options}
     from agents.trajectories import random_trajectory
     from delta4_env.description import load
 
@@ -161,12 +157,23 @@ def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
     pool = [random_trajectory(rng, load(config.description)) for _ in range(config.random_pool)]
     p = config.random_trajectories
     weights = [1.0 - p] + [p / len(pool)] * len(pool)
-    return Delta4TrackEnv(trajectory=[config.trajectory, *pool], weights=weights, **kwargs)
+    return {"trajectory": [config.trajectory, *pool], "weights": weights, **options}
+
+
+def make_inner_env(config: TrainConfig, rank: int) -> gym.Env:
+    """The Delta4Track env one training process steps (a pool of trajectories when
+    ``random_trajectories`` > 0: the task draws one per episode)."""
+    from delta4_env.env import Delta4TrackEnv
+
+    return Delta4TrackEnv(
+        backend=config.backend,
+        disturbance=config.disturbance,
+        description=config.description,
+        **_trajectory_options(config, rank),
+    )
 
 
 def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callable[[], gym.Env]:
-    gamma = gamma_for(config, hyper)
-
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
@@ -177,26 +184,80 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
             rate_divider=config.rate_divider,
             features=config.observation_groups(),
         )
-        env = TrainingReward(
-            env,
-            hyper.get("reward_scale", 40.0),
-            hyper.get("reward_clip", 20.0),
-            gamma,
-            config.rate_divider,
-            hyper.get("residual_rate_weight", 0.0),
-        )
+        scale, clip, gamma, rate_weight = learner_reward(config, hyper)
+        env = TrainingReward(env, scale, clip, gamma, config.rate_divider, rate_weight)
         return Replayable(Monitor(env))
 
     return make
 
 
+def learner_reward(config: TrainConfig, hyper: dict[str, Any]) -> tuple[float, ...]:
+    """(scale, clip, gamma, rate_weight) of :class:`TrainingReward` from the YAML."""
+    return (
+        float(hyper.get("reward_scale", 40.0)),
+        float(hyper.get("reward_clip", 20.0)),
+        gamma_for(config, hyper),
+        float(hyper.get("residual_rate_weight", 0.0)),
+    )
+
+
+def make_batch_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
+    """The ``n_envs`` training envs of the analytic backend as one
+    :class:`agents.vec_env.ResidualBatchVecEnv` (one process, one batched kernel)."""
+    import baselines
+    from agents.training.run_dir import training_authority
+    from agents.vec_env import ResidualBatchVecEnv
+    from delta4_env.description import load
+    from delta4_env.presets import preset
+    from delta4_env.tasks import make_task
+
+    description = load(config.description)
+    auth = training_authority(config)
+    dt = 1e-3
+    task = make_task("track", description, dt, **_trajectory_options(config, 0))
+    base = baselines.make_from_spec(config.base, dt, description, None, action_torque=auth.torque)
+    return ResidualBatchVecEnv(
+        config.n_envs or DEFAULT_BATCH_ENVS,
+        task,
+        description,
+        preset(config.disturbance),
+        auth,
+        base,
+        alpha=config.alpha,
+        rate_divider=config.rate_divider,
+        features=config.observation_groups(),
+        reward=learner_reward(config, hyper),
+        control_dt=dt,
+    )
+
+
+#: Training envs of the analytic batch when ``--n-envs`` is not given.
+DEFAULT_BATCH_ENVS = 16
+
+
 def make_vec_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
-    """SubprocVecEnv over ``n_envs`` processes (DummyVecEnv for 1), optionally VecCheckNan."""
+    """The training envs: on the analytic backend one batched VecEnv in this process
+    (:func:`make_batch_env`), otherwise a SubprocVecEnv over ``n_envs`` processes (DummyVecEnv
+    for 1); optionally inside VecCheckNan."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecCheckNan
 
-    n = config.n_envs or os.cpu_count() or 1
-    fns = [make_env_fn(config, hyper, rank) for rank in range(n)]
-    venv = DummyVecEnv(fns) if n == 1 else SubprocVecEnv(fns)
+    if config.backend in BATCH_BACKENDS:
+        venv = make_batch_env(config, hyper)
+    else:
+        n = config.n_envs or os.cpu_count() or 1
+        fns = [make_env_fn(config, hyper, rank) for rank in range(n)]
+        venv = DummyVecEnv(fns) if n == 1 else SubprocVecEnv(fns)
     if config.check_nan:
         venv = VecCheckNan(venv, raise_exception=True)
     return venv
+
+
+#: Training backends whose envs are one batched kernel (:func:`make_batch_env`).
+BATCH_BACKENDS = ("analytic",)
+
+
+def n_training_envs(config: TrainConfig) -> int:
+    """How many envs a run steps (``--n-envs``, else the batch default or the CPU count)."""
+    if config.n_envs:
+        return int(config.n_envs)
+    return DEFAULT_BATCH_ENVS if config.backend in BATCH_BACKENDS else (os.cpu_count() or 1)

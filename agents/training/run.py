@@ -23,7 +23,7 @@ import numpy as np
 from agents.config import ConfigError, TrainConfig, check_hyperparameters, load_hyperparameters
 from agents.training import checkpoint as ckpt
 from agents.training.callbacks import RunClock, StopAtBoundary, StopRequest, _callbacks
-from agents.training.envs import make_inner_env, make_vec_env
+from agents.training.envs import make_inner_env, make_vec_env, n_training_envs
 from agents.training.model import algorithm_class, build_model, td3_noise
 from agents.training.plots import plot_learning_curve
 from agents.training.run_dir import (
@@ -198,9 +198,7 @@ def train(
         )
     hyper = _hyperparameters(config, hyperparameter_file, saved)
     config.hyperparameters = hyper
-    import os
-
-    n_envs = config.n_envs or os.cpu_count() or 1
+    n_envs = n_training_envs(config)
     usable, skipped = _select(out, n_envs) if resume else ([], [])
     if resume and not usable and skipped:
         raise ConfigError(

@@ -20,3 +20,10 @@ def mix(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, bool]:
     raw = np.asarray(base_action, dtype=np.float64) + offset
     applied = np.clip(raw, -1.0, 1.0)
     return applied, bool(np.any(applied != raw))
+
+
+def mix_batch(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`mix` for N robots at once: (applied (N, 4) float64, clipped (N,) bool)."""
+    raw = np.asarray(base_action, dtype=np.float64) + offset
+    applied = np.clip(raw, -1.0, 1.0)
+    return applied, np.any(applied != raw, axis=1)
