@@ -16,18 +16,19 @@ time (as SB3's ``Monitor``). Env i with seed S equals the single-env stack reset
 (``tests/test_vector_env.py``).
 
 A checkpoint holds the whole batch (``checkpoint_state`` at index 0, a deep copy: the engine's
-arrays, every generator, the base law's integrals and each episode's bookkeeping), so a resumed
+arrays, every generator, the base law's integrals and each episode's bookkeeping, as cloudpickle
+bytes), so a resumed
 run continues exactly where the uninterrupted one was, without a replay.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Sequence
 from typing import Any
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
@@ -174,8 +175,9 @@ class ResidualBatchVecEnv(VecEnv):
         return obs, learner.astype(np.float32), done, infos
 
     # ---- checkpoints -------------------------------------------------------------------------
-    def checkpoint_state(self) -> dict[str, Any]:
-        """The whole batch (engine, generators, base law, bookkeeping), deep-copied."""
+    def checkpoint_state(self) -> bytes:
+        """The whole batch (engine, generators, base law, bookkeeping) as cloudpickle bytes (a
+        task's trajectory may be a closure, which the standard pickle refuses)."""
         keep = (
             "batch",
             "base",
@@ -186,11 +188,11 @@ class ResidualBatchVecEnv(VecEnv):
             "_ep_return",
             "_ep_length",
         )
-        return copy.deepcopy({k: getattr(self, k) for k in keep})
+        return cloudpickle.dumps({k: getattr(self, k) for k in keep})
 
-    def restore(self, state: dict[str, Any]) -> np.ndarray:
+    def restore(self, state: bytes) -> np.ndarray:
         """Put the batch back as :meth:`checkpoint_state` took it; returns the features."""
-        for key, value in copy.deepcopy(state).items():
+        for key, value in cloudpickle.loads(state).items():
             setattr(self, key, value)
         return self.features(self._env_obs)
 

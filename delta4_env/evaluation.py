@@ -101,6 +101,10 @@ class EpisodeResult:
     #: The torque authority of the run (``{"name": "rig", "torque_nm": 1.3}``), None if the env
     #: does not say.
     authority: dict[str, Any] | None = None
+    #: The largest |torque| commanded on any joint (N*m, ``info["torque"]``), None if unknown.
+    peak_torque_nm: float | None = None
+    #: The fraction of steps with some joint at the authority's full scale, None if unknown.
+    saturated_fraction: float | None = None
 
     @property
     def mean_tracking_deg(self) -> float:
@@ -145,6 +149,10 @@ def run_episode(
     eps = np.zeros((n, 4))
     actions = np.zeros((n, 4)) if record else None
     closure_max: float | None = None
+    peak = -math.inf
+    saturated = 0
+    auth = getattr(base, "authority", None)
+    full_scale = getattr(auth, "torque", math.inf)
     state = None
     episode_start = np.ones((1,), dtype=bool)
     steps = 0
@@ -168,6 +176,11 @@ def run_episode(
         if record:
             actions[steps : steps + m] = action
         steps += m
+        torque = info.get("torque")
+        if torque is not None:
+            top = float(np.max(np.abs(torque)))
+            peak = max(peak, top)
+            saturated += top >= full_scale * (1.0 - 1e-9)
         c = info.get("closure_error_m")
         if c is not None and math.isfinite(c):
             closure_max = c if closure_max is None else max(closure_max, c)
@@ -185,7 +198,6 @@ def run_episode(
             eps,
             actions[:steps],
         )
-    auth = getattr(base, "authority", None)
     return EpisodeResult(
         steps=steps,
         duration_s=steps * control_dt,
@@ -197,4 +209,6 @@ def run_episode(
         wall_s=time.perf_counter() - start,
         trace=trace,
         authority=auth.as_dict() if hasattr(auth, "as_dict") else None,
+        peak_torque_nm=peak if math.isfinite(peak) else None,
+        saturated_fraction=saturated / steps if steps and math.isfinite(peak) else None,
     )

@@ -6,6 +6,9 @@ With ``--json`` stdout holds exactly one JSON object::
      "sync_rmse_deg": [4], "max_closure_error_mm", "terminated", "wall_s", ...}
 
 (extra keys: "seed", "disturbance", "fault", "payload_kg", "gains", "termination_reason",
+"authority" (the torque authority the figures were obtained under: ``{"name", "torque_nm"}``),
+"peak_torque_nm" (the largest |torque| commanded), "saturated_fraction" (of the steps with a
+joint at the authority's full scale),
 "video" (with ``--video``: the file, its duration and frame rate), "link" (a backend's
 diagnostics when it has any, e.g. the serial link's frame counts)). A number that does not
 exist (no step completed) is ``null``, never a bare NaN.
@@ -51,6 +54,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _finite(values: list[float]) -> list[float | None]:
     return [v if math.isfinite(v) else None for v in values]
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else round(value, 6)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
         "payload_kg": args.payload,
         "gains": args.gains,
         "termination_reason": result.termination_reason,
+        "authority": result.authority,
+        "peak_torque_nm": _round(result.peak_torque_nm),
+        "saturated_fraction": _round(result.saturated_fraction),
     }
     if link:
         record["link"] = link

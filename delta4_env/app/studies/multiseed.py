@@ -8,8 +8,11 @@ sets OMP_NUM_THREADS=1 in workers; torch is told explicitly). ``resume`` restore
 study, and a trial whose seed directory holds a checkpoint continues it (``train(resume=True)``).
 
 Outputs in OUT: ``seeds.csv`` and ``seeds.md`` (each seed's final evaluation on the paper
-circle), ``summary.json`` (mean +- std, the shipped model's figure beside it) and
-``learning_curves.png`` (mean +- std over the seeds).
+circle), ``summary.json`` (mean +- std, the shipped model's figure beside it),
+``learning_curves_mean_std.png`` (mean +- std over the seeds), and the report of
+:mod:`delta4_env.app.studies.seed_report`: ``report.json``, ``report.md`` (IQM with a 95 %
+stratified-bootstrap CI and the probability of improvement over SSMC on every built-in
+trajectory) and ``learning_curves.png`` (mean and CI against agent steps and wall time).
 """
 
 from __future__ import annotations
@@ -27,9 +30,20 @@ import numpy as np
 from delta4_env.app.studies import engine
 
 KIND = "train_seeds"
-#: The shipped model's tracking RMSE on the paper circle (docs/residual-rl.md, seed 0), deg.
-SHIPPED_TRACKING_DEG = 0.0222
-SHIPPED_SYNC_DEG = 0.0227
+
+
+def shipped_figures() -> dict[str, float | None]:
+    """The shipped model's figures on the paper circle, as its metadata records them
+    (``agents/data/residual_ssmc.json``, written from the run that made it)."""
+    from agents.config import DATA_DIR
+
+    try:
+        meta = json.loads((DATA_DIR / "residual_ssmc.json").read_text())
+        ev = meta.get("eval_paper_circle", {})
+        return {"tracking_rmse_deg": ev.get("tracking_rmse_deg"),
+                "sync_rmse_deg": ev.get("sync_rmse_deg")}  # fmt: skip
+    except (OSError, ValueError):
+        return {"tracking_rmse_deg": None, "sync_rmse_deg": None}
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -70,8 +84,8 @@ def seed_trial(config: dict[str, Any]) -> dict[str, Any]:
     cpus = max(1, int(c["cpus_per_trial"]))
     doc = dict(c["base"])
     doc.update(seed=seed, out=str(seed_dir(c["out"], seed)), progress_bar=False)
-    if doc.get("n_envs") is None:
-        doc["n_envs"] = cpus
+    if doc.get("n_envs") is None and doc.get("backend") != "analytic":
+        doc["n_envs"] = cpus  # env processes; the analytic batch keeps its own default
     hyper = dict(doc.get("hyperparameters") or {})
     hyper["torch_threads"] = cpus
     doc["hyperparameters"] = hyper
@@ -146,7 +160,32 @@ def run_seeds(
             f"{len(grid.errors)} seed(s) failed (first: {grid.errors[0]}); continue with --resume"
         )
     summary = summarize(out, stored, grid, time.perf_counter() - t0)
+    summary["report"] = report(out, stored, grid)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def report(out: Path, stored: dict, grid: engine.GridResult) -> dict[str, Any]:
+    """:func:`seed_report.write_report` of the seeds' final models (scored on the run's
+    evaluation backend and disturbance, on every built-in trajectory); returns its headline."""
+    from agents.training import read_csv
+    from delta4_env.app.studies import seed_report
+
+    rows = [grid.metrics[i] for i in sorted(grid.metrics)]
+    models = {int(r["seed"]): Path(r["model"]) for r in rows}
+    base = stored["base"]
+    scores = seed_report.score_models(
+        models, base["eval_backend"], base["disturbance"], base.get("description"),
+        base=base["base"],
+    )  # fmt: skip
+    curves = {s: read_csv(seed_dir(out, s) / "eval.csv") for s in models}
+    doc = seed_report.write_report(out, scores, curves)
+    circle = doc["trajectories"].get("circle", {})
+    return {
+        "files": ["report.json", "report.md", "learning_curves.png"],
+        "circle": circle,
+        "time_to_goal_s": doc["time_to_goal_s"]["median"],
+    }
 
 
 def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -> dict[str, Any]:
@@ -165,10 +204,7 @@ def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -
         "tracking_rmse_deg": _mean_std(tr),
         "sync_rmse_deg": _mean_std(sy),
         "base_controller_tracking_deg": _f(np.mean(first_tr)) if first_tr else None,
-        "shipped_model": {
-            "tracking_rmse_deg": SHIPPED_TRACKING_DEG,
-            "sync_rmse_deg": SHIPPED_SYNC_DEG,
-        },
+        "shipped_model": shipped_figures(),
         "per_seed": [
             {**{k: r[k] for k in keys}, "node_id": r.get("node_id"), "resumed": r.get("resumed")}
             for r in rows
@@ -189,8 +225,8 @@ def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -
 
         plots.learning_curves(
             curves,
-            out / "learning_curves.png",
-            SHIPPED_TRACKING_DEG,
+            out / "learning_curves_mean_std.png",
+            doc["shipped_model"]["tracking_rmse_deg"],
             f"residual SAC on SSMC, {len(curves)} seeds, {doc['steps']} agent steps, "
             "evaluation on the paper circle (PyBullet, paper-rig)",
         )
