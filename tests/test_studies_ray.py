@@ -171,3 +171,10 @@ def test_multiseed_training_one_trial_per_seed(tmp_path):
     assert summary["tracking_rmse_deg"]["std"] >= 0
     assert (tmp_path / "ms" / "learning_curves.png").stat().st_size > 0
     assert "| 3 |" in (tmp_path / "ms" / "seeds.md").read_text()
+    report = json.loads((tmp_path / "ms" / "report.json").read_text())
+    assert report["seeds"] == [3, 4] and report["authority"]["name"] == "rig"
+    assert set(report["trajectories"]) == {"circle", "figure8", "helix", "pick_and_place"}
+    circle = report["trajectories"]["circle"]["tracking_rmse_deg"]
+    assert circle["ci95"][0] <= circle["iqm"] <= circle["ci95"][1]
+    assert 0.0 <= circle["probability_of_improvement"] <= 1.0
+    assert "| circle | tracking |" in (tmp_path / "ms" / "report.md").read_text()

@@ -257,7 +257,8 @@ def summary_text(doc: dict[str, Any]) -> str:
     lines += [
         "",
         f"mean +- std over {len(doc['per_seed'])} seeds: tracking {t['mean']:.4f} +- "
-        f"{t['std']:.4f} deg, sync {s['mean']:.4f} +- {s['std']:.4f} deg; shipped model "
-        f"(seed 0): tracking {SHIPPED_TRACKING_DEG} deg, sync {SHIPPED_SYNC_DEG} deg",
+        f"{t['std']:.4f} deg, sync {s['mean']:.4f} +- {s['std']:.4f} deg; shipped model: "
+        f"tracking {doc['shipped_model']['tracking_rmse_deg']} deg, sync "
+        f"{doc['shipped_model']['sync_rmse_deg']} deg",
     ]
     return "\n".join(lines) + "\n"
