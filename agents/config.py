@@ -22,10 +22,13 @@ from delta4_env.checks import check_int, check_number, read_text
 DATA_DIR = Path(__file__).resolve().parent / "data"
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
 
-#: Residual authority: applied = clip(base + ALPHA * residual, -1, 1), residual in [-1, 1]^4.
-#: 0.3 of the peak torque (1.14 N*m) covers the ~0.19 static gravity/friction load the SSMC
-#: leaves to its loop stiffness with room for the ripple; see docs/residual-rl.md.
-DEFAULT_ALPHA = 0.3
+#: Residual authority: applied = clip(base + ALPHA * residual, -1, 1), residual in [-1, 1]^4, in
+#: units of the env's action (the rig's command full scale, 1.3 N*m): 0.9 is 1.17 N*m, the torque
+#: the residual had before the action was the rig's (0.3 x the 3.8 N*m peak = 1.14 N*m), enough
+#: for the ~0.7 N*m static gravity/friction load SSMC leaves to its loop stiffness
+#: (docs/residual-rl.md). Measured on the circle (analytic, seed 0, 30k agent steps): 0.3
+#: reaches 0.066 deg, 0.9 0.042 deg, 1.3 diverges (13-16 deg).
+DEFAULT_ALPHA = 0.9
 #: Residual held for this many 1 kHz steps (100 Hz): measured in docs/residual-rl.md.
 DEFAULT_RATE_DIVIDER = 10
 
@@ -43,6 +46,7 @@ OWN_KEYS = (
     "init_log_std",  # SAC: log-std layer bias at start (its weights are zeroed)
     "action_noise_std",  # TD3: Gaussian exploration noise (residual units)
     "torch_threads",  # torch threads in the learner process
+    "utd_ratio",  # off-policy: gradient steps per collected transition (sets gradient_steps)
 )
 
 

@@ -3,19 +3,20 @@
 #
 #   scripts/train_residual.sh [RUN_DIR]      (default runs/residual_ssmc)
 #
-# Trains on the paper circle under the default disturbance preset (paper-rig), PyBullet backend,
-# one env process per CPU core (2 on the reference machine), residual at 100 Hz (rate divider
-# 10) with authority alpha = 0.3 -- all defaults of `delta4 train`; hyperparameters from
-# agents/data/sac.yaml. Then copies the model and its metadata into agents/data/ when
-# SHIP=1 is set. An interrupted run continues with the same command plus --resume.
-# See docs/residual-rl.md for what it measures and how long it takes.
+# Ten seeds (0-9) as Ray Tune trials, each trained on the analytic model's batched env (16 envs
+# in one process) on the paper circle under paper-rig, at the rig's torque authority (1.0 =
+# the drives' command full scale, 1.3 N*m), residual at 100 Hz with alpha 0.9 -- all defaults
+# of `delta4 train` but the backend; hyperparameters from agents/data/sac.yaml. RUN_DIR gets
+# one directory per seed and the report (report.md / report.json: IQM with its 95 %
+# stratified-bootstrap CI and the probability of improvement over SSMC on the four built-in
+# trajectories; learning_curves.png). With SHIP=1 the median seed is copied to agents/data/
+# and every README/docs figure of SSMC+RL is rewritten from the files (scripts/ship_residual.py).
+# An interrupted run continues with RESUME=1.
 set -euo pipefail
 OUT="${1:-runs/residual_ssmc}"
-delta4 train --base ssmc --algo sac --steps 30000 --seed 0 --eval-freq 5000 --out "$OUT" \
-    ${RESUME:+--resume}
+delta4 train --seeds 0-9 --backend analytic --eval-backend analytic --steps 30000 \
+    --eval-freq 2500 --out "$OUT" ${RESUME:+--resume}
 if [[ "${SHIP:-0}" == "1" ]]; then
     here="$(cd "$(dirname "$0")/.." && pwd)"
-    cp "$OUT/final_model.zip" "$here/agents/data/residual_ssmc.zip"
-    cp "$OUT/final_model.json" "$here/agents/data/residual_ssmc.json"
-    echo "shipped $OUT/final_model.zip -> agents/data/residual_ssmc.zip"
+    python "$here/scripts/ship_residual.py" "$OUT"
 fi

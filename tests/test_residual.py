@@ -407,3 +407,36 @@ def test_documented_command_matches_the_shipped_metadata():
     for token in tokens[2:out] + tokens[out + 2 :]:
         assert f" {token}" in script, token
     assert str(meta["steps"]) == tokens[tokens.index("--steps") + 1]
+
+
+def test_short_documented_command_reproduces_its_recorded_figure(tmp_path):
+    """The short version of scripts/train_residual.sh (recorded by scripts/ship_residual.py in
+    the shipped metadata) writes the same figure again, to the last bit."""
+    from delta4_env.cli.main import main
+
+    meta = json.loads(metadata_path(DEFAULT_MODEL).read_text())
+    rec = meta["reproduction"]
+    args = rec["command"].split()[1:] + ["--out", str(tmp_path / "run")]
+    assert main(args) == 0
+    rows = (tmp_path / "run" / "eval.csv").read_text().splitlines()
+    last = dict(zip(rows[0].split(","), rows[-1].split(","), strict=True))
+    assert float(last["tracking_rmse_deg"]) == rec["tracking_rmse_deg"]
+    assert float(last["sync_rmse_deg"]) == rec["sync_rmse_deg"]
+
+
+def test_shipped_model_scores_what_its_metadata_records():
+    """The shipped figure is what `delta4 evaluate --controller residual --backend analytic`
+    gives (the README and docs figures are written from the same record)."""
+    from delta4_env.evaluation import run_episode
+
+    meta = json.loads(metadata_path(DEFAULT_MODEL).read_text())
+    recorded = meta["eval_paper_circle"]["analytic"]
+    env = Delta4TrackEnv(trajectory="circle", backend="analytic")
+    try:
+        for name, key in (("residual", "residual"), ("ssmc", "ssmc")):
+            r = run_episode(env, baselines.for_env(name, env), seed=0)
+            assert round(r.mean_tracking_deg, 6) == recorded[key]["tracking_rmse_deg"]
+            assert round(r.mean_sync_deg, 6) == recorded[key]["sync_rmse_deg"]
+            assert r.authority == recorded[key]["authority"]
+    finally:
+        env.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -22,12 +23,30 @@ def sb3_kwargs(config: TrainConfig, hyper: dict[str, Any], n_envs: int) -> dict[
     kwargs = {k: v for k, v in hyper.items() if k not in OWN_KEYS}
     kwargs["gamma"] = gamma_for(config, hyper)
     kwargs["policy_kwargs"] = dict(kwargs.get("policy_kwargs") or {})
+    if "utd_ratio" in hyper:
+        kwargs["gradient_steps"] = gradient_steps_for(config, hyper, n_envs)
     if config.algo == "td3":
         kwargs["action_noise"] = td3_noise(hyper, n_envs)
     if config.algo == "ppo" and "n_steps" in kwargs:
         # the YAML's n_steps is per rollout over all envs; SB3's is per env
         kwargs["n_steps"] = max(1, int(kwargs["n_steps"]) // n_envs)
     return kwargs
+
+
+def gradient_steps_for(config: TrainConfig, hyper: dict[str, Any], n_envs: int) -> int:
+    """``gradient_steps`` from the YAML's ``utd_ratio`` (gradient steps per transition): one
+    collection of ``train_freq`` steps of ``n_envs`` envs is followed by utd x train_freq x
+    n_envs gradient steps (at least one)."""
+    if config.algo == "ppo":
+        raise ConfigError("utd_ratio: PPO is on-policy (use n_epochs and batch_size)")
+    if "gradient_steps" in hyper:
+        raise ConfigError("give utd_ratio or gradient_steps in the hyperparameter file, not both")
+    utd = float(hyper["utd_ratio"])
+    if not (math.isfinite(utd) and 0.0 < utd <= 64.0):
+        raise ConfigError(f"utd_ratio must be within (0, 64], got {hyper['utd_ratio']!r}")
+    freq = hyper.get("train_freq", 1)
+    freq = int(freq[0] if isinstance(freq, list | tuple) else freq)
+    return max(1, round(utd * freq * n_envs))
 
 
 def td3_noise(hyper: dict[str, Any], n_envs: int) -> Any:

@@ -152,6 +152,11 @@ def model_metadata(
         "random_trajectories": config.random_trajectories,
         "net_arch": (config.hyperparameters.get("policy_kwargs") or {}).get("net_arch"),
         "train_wall_s": round(wall_s, 1),
+        "gradient_steps": int(getattr(model, "_n_updates", 0)),
+        "agent_steps_per_s": round(int(model.num_timesteps) / wall_s, 1) if wall_s > 0 else None,
+        "gradient_steps_per_s": round(int(getattr(model, "_n_updates", 0)) / wall_s, 1)
+        if wall_s > 0
+        else None,
         "sessions": sessions or [],
         "command": config.command,
     }

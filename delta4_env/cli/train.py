@@ -17,6 +17,7 @@ run bit for bit. SIGINT/SIGTERM stop at the next step with a checkpoint (exit 13
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import sys
@@ -216,6 +217,22 @@ def run(args: argparse.Namespace) -> int:
         f"delta4 train: {result.timesteps} agent steps in {result.wall_s:.0f} s"
         f"{f' over {sessions} sessions' if sessions > 1 else ''} -> {result.model_path}"
     )
+    meta_file = result.model_path.with_suffix(".json")
+    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+    if meta.get("agent_steps_per_s") is not None:
+        print(
+            f"speed: {meta['agent_steps_per_s']:.0f} agent steps/s, "
+            f"{meta['gradient_steps_per_s']:.0f} gradient steps/s ({meta['gradient_steps']} "
+            f"gradient steps, {result.wall_s:.1f} s wall with the evaluations)"
+        )
+    if result.evaluations:
+        print(
+            "evaluations (agent steps: wall s, tracking deg): "
+            + ", ".join(
+                f"{r['timesteps']}: {r['wall_s']:.1f} s, {r['tracking_rmse_deg']:.4f}"
+                for r in result.evaluations
+            )
+        )
     if last:
         first = result.evaluations[0]
         print(
