@@ -147,14 +147,7 @@ class Delta4Env(StateCopies, gym.Env):
         self._zeros = np.zeros(4)
         self.backend_name = backend
         warm_up()  # kernels loaded before any backend exists (a real rig's watchdog is 5 ms)
-        self.backend: Backend = make_backend(
-            backend,
-            self.plant,
-            self.control_dt,
-            substeps,
-            render_mode=render_mode,
-            **(backend_options or {}),
-        )
+        self.backend: Backend = self._open_backend()
         self._drive = DriveChain(self.disturbances, self.control_dt)
         if self._drive.active:
             warm_up_drive()
@@ -218,10 +211,24 @@ class Delta4Env(StateCopies, gym.Env):
         draws, the plant's per-episode draws (ripple phases) and the sensors
         (:mod:`delta4_env.episode`)."""
         super().reset(seed=seed)
-        if self._closed:
-            raise RuntimeError("reset() called on a closed delta4 environment")
+        if self._closed:  # reopened, as Gymnasium's envs are (SB3's check_env resets after close)
+            self.backend = self._open_backend()
+            self._closed = False
+            self._viewer_open = False
         self._begin_episode(seed, options)
         return self._start(seed)
+
+    def _open_backend(self) -> Backend:
+        """A new engine (or connection) for this env's plant, as the constructor made it."""
+        spec = self._spec
+        return make_backend(
+            spec["backend"],
+            self.plant,
+            self.control_dt,
+            spec["substeps"],
+            render_mode=self.render_mode,
+            **(spec["backend_options"] or {}),
+        )
 
     def _start(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
         """Everything of :meth:`reset` after seeding (a copy replays it from a saved RNG)."""
@@ -415,7 +422,8 @@ class Delta4Env(StateCopies, gym.Env):
             return None
 
     def close(self) -> None:
-        """Release the backend. Calling it twice is a no-op."""
+        """Release the backend. Calling it twice is a no-op; a :meth:`reset` after it opens a
+        new one (a step before that reset is a RuntimeError)."""
         if not self._closed:
             self._closed = True
             self.backend.close()

@@ -13,6 +13,7 @@ the torque authority it was obtained under (:mod:`delta4_env.authority`).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import time
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -64,13 +65,24 @@ class Delta4Core(Protocol):
 def core(env: Any) -> Delta4Core:
     """``env.unwrapped`` checked against :class:`Delta4Core` (TypeError naming what is missing)."""
     base = getattr(env, "unwrapped", env)
-    if not isinstance(base, Delta4Core):
-        missing = [a for a in ("dt", "description", "reference") if not hasattr(base, a)]
+    # looked up statically: ``reference`` before the first reset of a task that draws its
+    # episode (Reach) raises, which ``isinstance`` on the Protocol would let through
+    missing = [a for a in ("dt", "description", "reference") if not _has_static(base, a)]
+    if missing:
         raise TypeError(
             f"{type(base).__name__} is not a delta4 environment (it lacks {', '.join(missing)}): "
             "wrap a delta4_env.env.Delta4Env"
         )
     return base
+
+
+def _has_static(obj: Any, name: str) -> bool:
+    """``hasattr`` without running a property (:func:`inspect.getattr_static`)."""
+    try:
+        inspect.getattr_static(obj, name)
+    except AttributeError:
+        return False
+    return True
 
 
 @dataclasses.dataclass

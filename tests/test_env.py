@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 import delta4_env  # registers one Gymnasium id per task (delta4_env.ENV_IDS)
+from delta4_env.backends import DEFAULT_BACKEND
+from delta4_env.backends.registry import backend_class
 from delta4_env.env import Delta4TrackEnv
 
 SHORT = {"duration": 0.5, "disturbance": "none"}
@@ -77,15 +79,35 @@ def test_registered_in_the_gymnasium_registry():
     assert gym.spec("Delta4Track-MuJoCo-100Hz-v1").max_episode_steps == 1_000
 
 
+#: Short episodes for the checkers (they step a few times; the registered defaults are 10 s).
+CHECK_KWARGS = {
+    "Delta4Track": {"duration": 0.5},
+    "Delta4Reach": {"targets": 1, "move_time": 0.2, "hold_time": 0.1},
+}
+
+
+def checked_env(env_id: str) -> gym.Env:
+    """``gym.make(env_id)`` with a short episode, rendering in its first declared mode (so the
+    checkers' render checks run, none skipped); MuJoCo ids need the mujoco extra."""
+    if "-MuJoCo-" in env_id:
+        pytest.importorskip("mujoco")
+    spec = gym.spec(env_id)
+    modes = backend_class(spec.kwargs.get("backend", DEFAULT_BACKEND)).render_modes
+    kwargs = CHECK_KWARGS.get(env_id.split("-")[0], {})
+    return gym.make(env_id, render_mode=modes[0] if modes else None, **kwargs)
+
+
 @pytest.mark.parametrize("env_id", delta4_env.ENV_IDS)
 def test_gymnasium_check_env_passes_with_zero_warnings(env_id: str):
+    """Every check of Gymnasium's check_env, the render checks of every declared mode too."""
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make(f"delta4_env:{env_id}")
+    env = checked_env(env_id)
     try:
+        assert env.unwrapped.render_mode is not None  # every backend of an id renders
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            check_env(env.unwrapped)
+            check_env(env.unwrapped, skip_render_check=False, skip_close_check=False)
         print(f"{env_id}: gymnasium check_env warnings: {len(caught)}")
         assert [str(w.message) for w in caught] == []
     finally:
@@ -94,17 +116,36 @@ def test_gymnasium_check_env_passes_with_zero_warnings(env_id: str):
 
 @pytest.mark.parametrize("env_id", delta4_env.ENV_IDS)
 def test_stable_baselines3_check_env_passes_with_zero_warnings(env_id: str):
+    """SB3's check_env with its warnings and its render check (skipped by default) on: it
+    renders, closes the env, then resets it again (a reset reopens a closed env)."""
     from stable_baselines3.common.env_checker import check_env
 
-    env = gym.make(f"delta4_env:{env_id}")
+    env = checked_env(env_id)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            check_env(env.unwrapped, warn=True)
+            check_env(env.unwrapped, warn=True, skip_render_check=False)
         print(f"{env_id}: stable-baselines3 check_env warnings: {len(caught)}")
         assert [str(w.message) for w in caught] == []
     finally:
         env.close()
+
+
+def test_every_id_declares_the_steps_where_the_env_truncates():
+    """``spec.max_episode_steps`` equals the env's own episode length on every id."""
+    try:
+        import mujoco  # noqa: F401
+
+        ids = delta4_env.ENV_IDS
+    except ImportError:  # the mujoco extra is not installed
+        ids = tuple(i for i in delta4_env.ENV_IDS if "-MuJoCo-" not in i)
+    for env_id in ids:
+        env = gym.make(env_id)
+        try:
+            env.reset(seed=0)
+            assert env.spec.max_episode_steps == env.unwrapped.episode_steps, env_id
+        finally:
+            env.close()
 
 
 # ---- bad inputs ------------------------------------------------------------------------------
@@ -189,16 +230,19 @@ def test_step_before_reset_through_gym_make_is_refused():
         wrapped.close()
 
 
-def test_close_twice_is_a_no_op():
+def test_close_twice_is_a_no_op_and_reset_reopens():
     e = Delta4TrackEnv(**SHORT)
-    e.reset(seed=0)
-    e.step(np.zeros(4))
+    first, _ = e.reset(seed=0)
+    step1 = e.step(np.zeros(4))[0]
     e.close()
     e.close()
-    with pytest.raises(RuntimeError, match="closed"):
-        e.reset(seed=0)
     with pytest.raises(RuntimeError, match="closed"):
         e.step(np.zeros(4))
+    # a reset after close opens a new engine (Gymnasium's envs do; SB3's check_env needs it)
+    again, _ = e.reset(seed=0)
+    np.testing.assert_array_equal(again, first)
+    np.testing.assert_array_equal(e.step(np.zeros(4))[0], step1)
+    e.close()
 
 
 # ---- determinism and observations ------------------------------------------------------------
