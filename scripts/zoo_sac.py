@@ -61,7 +61,8 @@ def train(args: argparse.Namespace) -> int:
     ]
     print(" ".join(cmd), flush=True)
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd)
+    # SIGINT is ignored in a background job's children: restored, so the Zoo can catch it
+    proc = subprocess.Popen(cmd, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         proc.wait(timeout=args.minutes * 60)
     except subprocess.TimeoutExpired:

@@ -13,16 +13,16 @@
 Delta4Track-Analytic-100Hz-v1: &delta4_sac
   n_timesteps: !!float 1e5
   policy: MlpPolicy
-  learning_rate: !!float 7.3e-4
+  learning_rate: !!float 1e-3
   buffer_size: 300000
   batch_size: 256
-  learning_starts: 5000
+  learning_starts: 2000
   gamma: 0.98
   tau: 0.02
   train_freq: 1
   gradient_steps: 1
   ent_coef: auto
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  policy_kwargs: "dict(net_arch=[64, 64])"
 Delta4Reach-Analytic-100Hz-v1: *delta4_sac
 # the same on the other engines (slower per step than the analytic model)
 Delta4Track-PyBullet-100Hz-v1: *delta4_sac
