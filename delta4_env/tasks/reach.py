@@ -19,8 +19,12 @@ on paper-rig end each move within about 1 mm and 1 deg). A step on target earns 
 ``reached`` (within the tolerance) and the cost terms ``cost_position``, ``cost_theta``,
 ``cost_effort``.
 
-Observation extras (4): the platform's offset from the current target, p* - p in mm and
-theta* - theta in degrees (bounded by the workspace's extent).
+Observation extras (4): the platform's offset from the current target, (p* - p, theta* -
+theta) per half-size of the workspace box (0.1, 0.1, 0.06 m and 0.3 rad by default), so that
+every entry is O(1) as the observation's others are: between two targets of the box it is
+within +-2 (SSMC's episode, seed 0: at most 1.8), 1 is half the box, the tolerance is ~0.02-0.1.
+The bounds, +-4, hold a platform anywhere within a box's size beyond the box's edges (the env
+clips to them).
 """
 
 from __future__ import annotations
@@ -114,9 +118,9 @@ class ReachTask(Task):
             check_weight("theta_weight", theta_weight) / self.tolerance[1] ** 2,
             check_weight("effort_weight", effort_weight) / 4.0,
         )
-        extent = box[:, 1] - box[:, 0]
-        reach = np.array([*(extent[:3] * 1e3), math.degrees(extent[3])]) + 1.0
-        self._extra_bounds = (-2.0 * reach, 2.0 * reach)
+        #: The extras' unit per entry: half the workspace box's size (m, m, m, rad).
+        self.extra_scale = np.maximum((box[:, 1] - box[:, 0]) / 2.0, [1e-3, 1e-3, 1e-3, 1e-2])
+        self._extra_bounds = (np.full(4, -4.0), np.full(4, 4.0))
         self.segment_steps = round((self.move_time + self.hold_time) / dt)
         self.waypoints = np.zeros((targets + 1, 4))
 
@@ -173,12 +177,10 @@ class ReachTask(Task):
         return self._extra_bounds
 
     def extras(self, k: int, backend: Backend) -> np.ndarray:
-        """p* - p (mm) and theta* - theta (deg) of the current move."""
+        """(p* - p, theta* - theta) of the current move per half-size of the box."""
         goal = self.target(k)
         pose = backend.platform_pose()
-        return np.array(
-            [*(1e3 * (goal[:3] - pose[:3])), math.degrees(goal[3] - pose[3])], dtype=np.float64
-        )
+        return (goal[:4] - pose[:4]) / self.extra_scale
 
     def path_points(self) -> np.ndarray:
         """The straight path between the waypoints."""
