@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
     rows = []
-    print(f"| id | policy | return | length | terminated |")
+    print("| id | policy | return | length | terminated |")
     print("| --- | --- | ---: | ---: | --- |")
     for task in args.tasks:
         for backend in args.backends:
@@ -109,8 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     for p in problems:
         print("FAIL:", p)
     if not problems:
-        print("OK: on every id, every policy that terminates early returns less than every "
-              "policy that survives")
+        print(
+            "OK: on every id, every policy that terminates early returns less than every "
+            "policy that survives"
+        )
     return 1 if problems else 0
 
 

@@ -132,11 +132,14 @@ def report(args: argparse.Namespace) -> int:
         out["train_wall_s"] = train_rows[-1]["time_s"]
         out["train_timesteps"] = train_rows[-1]["timesteps"]
     final = out["final"]
-    print(f"training: {out.get('train_timesteps')} agent steps, {len(train_rows)} episodes, "
-          f"{out.get('train_wall_s', float('nan')):.0f} s (monitor's clock)")
+    print(
+        f"training: {out.get('train_timesteps')} agent steps, {len(train_rows)} episodes, "
+        f"{out.get('train_wall_s', float('nan')):.0f} s (monitor's clock)"
+    )
     for row in curve["eval"]:
-        print(f"  eval at {row['timesteps']:>7}: return {row['return']:8.2f}, "
-              f"length {row['length']}")
+        print(
+            f"  eval at {row['timesteps']:>7}: return {row['return']:8.2f}, length {row['length']}"
+        )
     print(
         f"final model, seed 0: {final['control_periods']}/{final['of_control_periods']} control "
         f"periods, terminated {final['terminated']} ({final['termination_reason']}), tracking "
