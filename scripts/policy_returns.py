@@ -8,6 +8,7 @@ table this prints.
 
     python scripts/policy_returns.py                       # PyBullet and analytic
     python scripts/policy_returns.py --backends mujoco     # any registered backend infix
+    python scripts/policy_returns.py --rate 100Hz          # the -100Hz- ids (frame_skip 10)
     python scripts/policy_returns.py --json returns.json   # also write the rows
 """
 
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--policies", nargs="+", default=list(POLICIES))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rate", default="", choices=["", "100Hz"], help="agent rate infix")
     parser.add_argument("--json", help="write the rows to this file")
     args = parser.parse_args(argv)
     rows = []
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | --- | ---: | ---: | --- |")
     for task in args.tasks:
         for backend in args.backends:
-            env_id = f"{task}-{BACKENDS[backend]}-v1"
+            env_id = "-".join(p for p in (task, BACKENDS[backend], args.rate, "v1") if p)
             for policy in args.policies:
                 row = run(env_id, policy, args.seed)
                 rows.append(row)
