@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from delta4_env.app.studies import rl_stats, seed_report
 
 
 def test_iqm_is_the_25_percent_trimmed_mean_of_all_runs_and_tasks():
     x = np.random.default_rng(0).lognormal(size=(10, 4))
-    assert rl_stats.iqm(x) == pytest.approx(stats.trim_mean(x.ravel(), 0.25), rel=1e-12)
+    middle = np.sort(x.ravel())[10:30]  # 40 scores: 10 cut from each end
+    assert rl_stats.iqm(x) == pytest.approx(middle.mean(), rel=1e-12)
 
 
 def test_stratified_ci_brackets_the_iqm_and_resamples_within_tasks():
