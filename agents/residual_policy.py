@@ -306,7 +306,9 @@ class ResidualPolicy:
         except ValueError as exc:
             raise ResidualModelError(path, f"base controller: {exc}") from None
         trained = trained_authority(meta, description)
-        alpha = overrides.get("alpha", meta["alpha"] * trained / torque)
+        alpha = overrides.get(
+            "alpha", meta["alpha"] if trained == torque else meta["alpha"] * trained / torque
+        )
         k = overrides.get("rate_divider", meta["rate_divider"])
         try:
             policy = cls(base, actor, alpha, k, description, meta, features=groups)

@@ -208,12 +208,13 @@ class ResidualBatchVecEnv(VecEnv):
 
     def env_method(self, method_name: str, *args: Any, indices: Any = None, **kwargs: Any):
         """``checkpoint_state``: the whole batch at index 0 (None for the others);
-        ``restore``: a state of index 0 restores every env."""
+        ``restore``: a state of index 0 restores every env (returns env 0's features)."""
         rows = list(self._get_indices(indices))
         if method_name == "checkpoint_state":
             return [self.checkpoint_state() if i == 0 else None for i in rows]
-        if method_name == "restore":
-            return [self.restore(*args, **kwargs) if i == 0 else None for i in rows]
+        if method_name == "restore":  # env 0's state is the whole batch's; each row its own
+            obs = self.restore(*args, **kwargs) if 0 in rows else None
+            return [obs[0] if i == 0 else None for i in rows]
         return [getattr(self, method_name)(*args, **kwargs) for _ in rows]
 
     def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
