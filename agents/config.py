@@ -18,6 +18,7 @@ from typing import Any
 import yaml
 
 from delta4_env.checks import check_int, check_number, read_text
+from delta4_env.errors import ArgumentError
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
@@ -52,6 +53,11 @@ OWN_KEYS = (
 
 class ConfigError(ValueError):
     """A training option or hyperparameter file is invalid."""
+
+
+class ConfigArgumentError(ArgumentError, ConfigError):
+    """A :class:`TrainConfig` field out of range, named as the field (``n_envs``); the CLI
+    shows it under its flag (``--n-envs``)."""
 
 
 @dataclasses.dataclass
@@ -97,41 +103,41 @@ class TrainConfig:
         the registries (algorithms, backends, disturbance presets, feature groups)."""
         if self.algo not in ALGOS:
             raise ConfigError(f"unknown algorithm {self.algo!r}: choose one of {', '.join(ALGOS)}")
-        _int(self.steps, "--steps", 1, MAX_STEPS, " (more agent steps than a machine runs)")
-        _int(self.seed, "--seed", 0, MAX_SEED)
-        _number(self.alpha, "--alpha", 0.0, 2.0, low_open=True)
-        _int(self.rate_divider, "--rate-divider", 1, MAX_RATE_DIVIDER, " (1 kHz control steps)")
+        _int(self.steps, "steps", 1, MAX_STEPS, " (more agent steps than a machine runs)")
+        _int(self.seed, "seed", 0, MAX_SEED)
+        _number(self.alpha, "alpha", 0.0, 2.0, low_open=True)
+        _int(self.rate_divider, "rate_divider", 1, MAX_RATE_DIVIDER, " (1 kHz control steps)")
         if self.n_envs is not None:
             if self.backend == "analytic":  # one batched kernel in one process
-                _int(self.n_envs, "--n-envs", 1, MAX_BATCH_ENVS, " (robots of one batch)")
+                _int(self.n_envs, "n_envs", 1, MAX_BATCH_ENVS, " (robots of one batch)")
             else:
                 cpus = os.cpu_count() or 1
-                _int(self.n_envs, "--n-envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
-        _number(self.random_trajectories, "--random-trajectories", 0.0, 1.0)
+                _int(self.n_envs, "n_envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
+        _number(self.random_trajectories, "random_trajectories", 0.0, 1.0)
         _int(self.random_pool, "random_pool", 1, 1000)
-        _int(self.eval_freq, "--eval-freq", 0, None, " (0: no evaluations)")
-        _int(self.checkpoint_freq, "--checkpoint-freq", 0, None, " (0: no periodic checkpoints)")
+        _int(self.eval_freq, "eval_freq", 0, None, " (0: no evaluations)")
+        _int(self.checkpoint_freq, "checkpoint_freq", 0, None, " (0: no periodic checkpoints)")
         if self.max_wall_s is not None:
             _number(self.max_wall_s, "max_wall_s", 0.0, None, low_open=True)
         if self.duration is not None:
             _number(self.duration, "duration", 0.0, None, low_open=True)
-        for option, name in (("--backend", self.backend), ("--eval-backend", self.eval_backend)):
+        for option, name in (("backend", self.backend), ("eval_backend", self.eval_backend)):
             from delta4_env.backends.registry import backend_class
 
             try:
                 backend_class(name)
             except ValueError as exc:
-                raise ConfigError(f"{option}: {exc}") from None
+                raise ConfigArgumentError(option, f": {exc}") from None
         from delta4_env.presets import preset
 
         try:
             preset(self.disturbance)
         except ValueError as exc:
-            raise ConfigError(f"--disturbance: {exc}") from None
+            raise ConfigArgumentError("disturbance", f": {exc}") from None
         from agents.features import check_groups
 
         for option, groups in (
-            ("--features", self.features),
+            ("features", self.features),
             ("critic_features", self.critic_features),
         ):
             listed = [g.strip() for g in groups.split(",")] if isinstance(groups, str) else groups
@@ -140,12 +146,12 @@ class TrainConfig:
             except TypeError:
                 twice = []
             if twice:
-                raise ConfigError(f"{option}: {', '.join(twice)} listed twice")
+                raise ConfigArgumentError(option, f": {', '.join(twice)} listed twice")
             try:
                 checked = list(check_groups(groups))
             except ValueError as exc:
-                raise ConfigError(f"{option}: {exc}") from None
-            if option == "--features":
+                raise ConfigArgumentError(option, f": {exc}") from None
+            if option == "features":
                 self.features = checked
             else:
                 self.critic_features = checked
@@ -226,7 +232,7 @@ MAX_RATE_DIVIDER = 1000  # a residual held for at most 1 s at 1 kHz
 
 
 def _int(value: Any, option: str, low: int, high: int | None, why: str = "") -> int:
-    return check_int(value, option, low, high, why, error=ConfigError)
+    return check_int(value, option, low, high, why, error=ConfigArgumentError)
 
 
 def _number(
@@ -237,7 +243,7 @@ def _number(
     *,
     low_open: bool = False,
 ) -> float:
-    return check_number(value, option, low, high, low_open=low_open, error=ConfigError)
+    return check_number(value, option, low, high, low_open=low_open, error=ConfigArgumentError)
 
 
 def _has_kind(value: Any, kind: str) -> bool:
