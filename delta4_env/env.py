@@ -358,8 +358,9 @@ class Delta4Env(StateCopies, gym.Env):
         """The common observation with the task's extras appended (clipped to the Box)."""
         if not self.task.extra_size:
             return obs
-        full = np.concatenate([obs, self.task.extras(k, self.backend).astype(np.float32)])
-        return np.clip(np.nan_to_num(full, nan=-np.inf), self._obs_low, self._obs_high)
+        return observation.with_extras(
+            obs, self.task.extras(k, self.backend), self._obs_low, self._obs_high
+        )
 
     def _sensor_noise(self) -> tuple[np.ndarray, np.ndarray]:
         sensors = self._sensors

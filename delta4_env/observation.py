@@ -88,3 +88,12 @@ def space(
     if extras is not None:
         low, high = np.concatenate([low, extras[0]]), np.concatenate([high, extras[1]])
     return gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def with_extras(
+    obs: np.ndarray, extras: np.ndarray, low: np.ndarray, high: np.ndarray
+) -> np.ndarray:
+    """The common observation(s) with a task's extras appended along the last axis, clipped to
+    the Box ``low``..``high`` (a NaN goes to the low bound): the env's and the batch's rule."""
+    full = np.concatenate([obs, np.asarray(extras).astype(np.float32)], axis=-1)
+    return np.clip(np.nan_to_num(full, nan=-np.inf), low, high)

@@ -15,7 +15,7 @@ from agents.training.envs import TrainingReward
 from agents.vec_env import ResidualBatchVecEnv
 from delta4_env.authority import DEFAULT_AUTHORITY, authority
 from delta4_env.description import load
-from delta4_env.env import Delta4TrackEnv
+from delta4_env.env import Delta4Env, Delta4TrackEnv
 from delta4_env.errors import ArgumentError
 from delta4_env.presets import preset
 from delta4_env.tasks import make_task
@@ -155,3 +155,26 @@ def test_residual_batch_checkpoint_resumes_exactly():
     again = venv.step(a)
     np.testing.assert_array_equal(after[0], again[0])
     np.testing.assert_array_equal(after[1], again[1])
+
+
+def test_reach_vector_env_row_equals_single_env():
+    venv = gym.make_vec(
+        "delta4_env:Delta4Reach-Analytic-v1", num_envs=N, vectorization_mode="vector_entry_point"
+    )
+    obs, _ = venv.reset(seed=5)
+    singles = [Delta4Env("reach", backend="analytic") for _ in range(N)]
+    np.testing.assert_array_equal(
+        obs, np.stack([s.reset(seed=5 + i)[0] for i, s in enumerate(singles)])
+    )
+    done = [False] * N
+    for k in range(300):  # the random moves end episodes at a joint limit within 300 steps
+        a = np.random.default_rng(k).uniform(-0.5, 0.5, (N, 4)).astype(np.float32)
+        obs, rew, term, trunc, _ = venv.step(a)
+        for i, s in enumerate(singles):
+            if done[i]:
+                continue
+            o, r, te, tr, _ = s.step(a[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (rew[i], term[i], trunc[i]) == (r, te, tr)
+            done[i] = te or tr
+    assert any(done)

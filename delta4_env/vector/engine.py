@@ -128,6 +128,9 @@ class EpisodeBatch:
         space = observation.space(description)
         self.bounds = np.stack((space.low, space.high))
         self.extra = task.extra_size
+        if self.extra:
+            space = observation.space(description, task.extra_bounds())
+            self._extra_space = (space.low, space.high)
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(self.n)]
         self.k = np.zeros(self.n, dtype=np.int64)
         self.steps = np.zeros(self.n, dtype=np.int64)
@@ -280,8 +283,8 @@ class EpisodeBatch:
             return obs
         extras = np.stack(
             [self.slots[i].extras(int(self.k[i]), _PoseView(self.physics, i)) for i in rows]
-        ).astype(np.float32)
-        return np.concatenate([obs, extras], axis=1)
+        )
+        return observation.with_extras(obs, extras, *self._extra_space)
 
     def _reason(self, i: int, broken: bool, code: int, joint: int) -> str:
         if broken:
