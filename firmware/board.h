@@ -11,8 +11,13 @@
 
 #include "core/d4_core.h"
 
-/* The firmware constants (limits, encoder scaling, period): from flash or the host. */
+/* The firmware constants (limits, encoder scaling, period, brake timing): from flash or the
+ * host. */
 const d4_config_t *board_config(void);
+
+/* The plant behind the board, announced in HELLO_ACK: on hardware simulated = 0, hash 0 and
+ * the label "real rig"; the mailbox board reports what the emulator simulates. */
+const d4_plant_t *board_plant(void);
 
 /* Microseconds since boot, free running, wrapping at 2^32. */
 uint32_t board_time_us(void);
@@ -32,6 +37,11 @@ uint32_t board_read_inputs(void);
  * input volts), and the servo-on lines (bit i: drive i enabled). */
 void board_set_torque(const float tau[4]);
 void board_set_servo_on(uint32_t mask);
+
+/* The holding brake's coil (docs/protocol.md 8b): 1 energises it (released), 0 lets the springs
+ * engage it. The brake supply must also open on the drives' MBR output and on the e-stop chain
+ * (hardware-bringup.md): this output is one of three in series. */
+void board_set_brake(uint32_t released);
 
 /* Mask the tick interrupt around the main loop's use of the core (no-op off target). */
 void board_critical_enter(void);

@@ -19,14 +19,16 @@ static void flush(void) {
         d4_core_tx_clear(&core);
     }
     board_set_torque(core.torque);
-    board_set_servo_on(core.state == D4_STATE_ENABLED ? 0xFu : 0u);
+    board_set_servo_on(d4_core_servo_on(&core) ? 0xFu : 0u);
+    board_set_brake(d4_core_brake_released(&core) ? 1u : 0u);
 }
 
 int d4_app_init(void) {
     float zero[4] = {0.0f, 0.0f, 0.0f, 0.0f};
     board_set_servo_on(0u);
+    board_set_brake(0u);
     board_set_torque(zero);
-    return d4_core_init(&core, board_config());
+    return d4_core_init(&core, board_config(), board_plant());
 }
 
 void d4_app_poll(void) {

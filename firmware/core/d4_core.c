@@ -1,10 +1,10 @@
 /* The MCU state machine: docs/protocol.md sections 7-10 (each rule cites its section). */
-#include "d4_core.h"
+#include "d4_core_int.h"
 
 #include "d4_mem.h"
 
 /* ---- helpers ------------------------------------------------------------------------------ */
-static int is_finite(float x) {
+int d4_is_finite(float x) {
     uint32_t u;
     memcpy(&u, &x, sizeof u);
     return (u & 0x7F800000u) != 0x7F800000u;
@@ -22,7 +22,7 @@ static int32_t div_round(int64_t n, int64_t d) { /* round half away from zero, d
     return (int32_t)q;
 }
 
-static void queue(d4_core_t *c, uint8_t type, const uint8_t *payload, uint8_t len) {
+void d4_queue(d4_core_t *c, uint8_t type, const uint8_t *payload, uint8_t len) {
     if (c->tx_len + D4_OVERHEAD + len > D4_TX_MAX) {
         c->tx_overflows++;
         return;
@@ -34,14 +34,17 @@ static void queue(d4_core_t *c, uint8_t type, const uint8_t *payload, uint8_t le
 uint32_t d4_core_flags(const d4_core_t *c) {
     uint32_t f = c->faults;
     if (c->clamped) f |= D4_FAULT_TORQUE_CLAMPED;
+    if (c->rate_limited) f |= D4_FAULT_RATE_LIMITED;
+    if (c->mode == D4_MODE_RUN && c->res_seen && c->res_age > c->cfg.residual_timeout_periods)
+        f |= D4_FAULT_RESIDUAL_STALE;
     if (c->recovery) f |= D4_FAULT_LIMIT_RECOVERY;
-    if (c->running && c->dry) f |= D4_FAULT_UNDERRUN_HOLD;
+    if (c->mode == D4_MODE_RUN && c->dry) f |= D4_FAULT_UNDERRUN_HOLD;
     if (c->rx_error) f |= D4_FAULT_RX_ERROR;
     if (c->ref_error) f |= D4_FAULT_REF_ERROR;
     return f;
 }
 
-static void send_state(d4_core_t *c, uint8_t reply, uint32_t now_us) {
+void d4_send_state(d4_core_t *c, uint8_t reply, uint32_t now_us) {
     uint8_t p[D4_LEN_STATE];
     d4_put_u32(p + 0, now_us);
     d4_put_u16(p + 4, c->last_rx_seq);
@@ -54,41 +57,37 @@ static void send_state(d4_core_t *c, uint8_t reply, uint32_t now_us) {
         d4_put_f32(p + 30 + 4 * i, c->dq[i]);
         d4_put_f32(p + 46 + 4 * i, c->torque[i]);
     }
+    p[62] = c->mode;
+    p[63] = c->brake;
     c->rx_error = 0; /* RX_ERROR: a bad frame since the previous STATE or HELLO_ACK */
+    c->ref_error = 0; /* REF_ERROR: a refusal since the previous STATE or REPORT */
     if (reply == D4_REPLY_EVENT) c->events++;
-    queue(c, D4_MSG_STATE, p, (uint8_t)D4_LEN_STATE);
+    d4_queue(c, D4_MSG_STATE, p, (uint8_t)D4_LEN_STATE);
 }
 
-static void clear_buffer(d4_core_t *c) {
-    for (unsigned k = 0; k < D4_REF_DEPTH; k++) c->ref[k].index = D4_REF_EMPTY;
-    c->ref_end = 0;
-    c->run_tick = 0;
-    c->have_ref = 0;
-}
-
-static void zero_outputs(d4_core_t *c) { /* also ends a run: the law never outlives ENABLED */
-    for (unsigned i = 0; i < D4_N_JOINTS; i++) {
-        c->torque[i] = 0.0f;
-        c->residual[i] = 0.0f;
-    }
+/* The outputs leave TORQUE or RUN: the run ends, its buffer and residual go. */
+void d4_end_run(d4_core_t *c) {
+    if (c->mode == D4_MODE_RUN) d4_clear_buffer(c);
+    for (unsigned i = 0; i < D4_N_JOINTS; i++) c->residual[i] = c->res_cmd[i] = 0.0f;
+    c->res_seen = 0;
     c->clamped = 0;
-    c->armed = 0;
-    c->recovery = 0;
-    if (c->running) clear_buffer(c);
-    c->running = 0;
+    c->rate_limited = 0;
     c->dry = 0;
-    c->ramp = 0;
+    c->track = 0;
 }
 
-static void enter(d4_core_t *c, uint8_t state) { /* FAULT or ESTOP: outputs 0, SON off */
-    zero_outputs(c);
-    c->state = state;
-}
-
-/* Latch `bit`; from IDLE, DISABLED or ENABLED enter FAULT (section 8). */
-static void trip(d4_core_t *c, uint32_t bit) {
+/* Latch `bit`, FAULT from IDLE, DISABLED or ENABLED (section 9): category 1, the controlled
+ * stop; category 0 (d4_trip0), servo off and the brake at once. */
+void d4_trip(d4_core_t *c, uint32_t bit) {
     c->faults |= bit;
-    if (c->state != D4_STATE_FAULT && c->state != D4_STATE_ESTOP) enter(c, D4_STATE_FAULT);
+    d4_begin_stop(c);
+    if (c->state != D4_STATE_FAULT && c->state != D4_STATE_ESTOP) c->state = D4_STATE_FAULT;
+}
+
+void d4_trip0(d4_core_t *c, uint32_t bit) {
+    c->faults |= bit;
+    d4_power_off(c);
+    if (c->state != D4_STATE_FAULT && c->state != D4_STATE_ESTOP) c->state = D4_STATE_FAULT;
 }
 
 /* The state a cleared latch returns to: DISABLED inside a session, IDLE outside one. */
@@ -97,16 +96,18 @@ static uint8_t rest_state(const d4_core_t *c) {
 }
 
 /* ---- init ------------------------------------------------------------------------------- */
-int d4_core_init(d4_core_t *c, const d4_config_t *cfg) {
+int d4_core_init(d4_core_t *c, const d4_config_t *cfg, const d4_plant_t *plant) {
     memset(c, 0, sizeof *c);
     if (cfg->watchdog_periods < 1u || cfg->timer_counts_per_rev < 1u || cfg->encoder_bits > 30u)
         return -1;
     for (unsigned i = 0; i < D4_N_JOINTS; i++)
         if (cfg->enc_sign[i] != 1 && cfg->enc_sign[i] != -1) return -1;
     c->cfg = *cfg;
+    c->plant = *plant;
     d4_parser_init(&c->parser);
     c->state = D4_STATE_IDLE;
-    clear_buffer(c);
+    d4_clear_buffer(c);
+    d4_stop_init(c);
     return 0;
 }
 
@@ -122,16 +123,12 @@ static void on_hello(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     if (reply == D4_REPLY_OK) {
         c->session_open = 1;
         c->seq_floor = f->seq;
-        if (!latched) {
-            zero_outputs(c);
-            c->state = D4_STATE_DISABLED;
-        }
     } else {
         c->session_open = 0; /* a refused HELLO ends the session: nothing enables without one */
-        if (!latched) {
-            zero_outputs(c);
-            c->state = D4_STATE_IDLE;
-        }
+    }
+    if (!latched) { /* a HELLO mid-session: the controlled stop */
+        d4_begin_stop(c);
+        c->state = reply == D4_REPLY_OK ? D4_STATE_DISABLED : D4_STATE_IDLE;
     }
     uint8_t p[D4_LEN_HELLO_ACK];
     d4_put_u16(p + 0, f->seq);
@@ -146,8 +143,17 @@ static void on_hello(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     d4_put_f32(p + 18, cfg->torque_limit);
     d4_put_u32(p + 22, d4_core_flags(c));
     d4_put_u32(p + 26, now_us);
+    d4_put_u16(p + 30, (uint16_t)cfg->hold_timeout_periods);
+    p[32] = (uint8_t)(cfg->brake ? 1u : 0u);
+    d4_put_u16(p + 33, (uint16_t)((cfg->brake_delay_periods + cfg->brake_release_periods) *
+                                  cfg->control_period_us / 1000u));
+    d4_put_u16(p + 35, (uint16_t)(cfg->brake_engage_periods * cfg->control_period_us / 1000u));
+    p[37] = (uint8_t)(c->plant.simulated ? 1u : 0u);
+    d4_put_u32(p + 38, c->plant.hash);
+    memcpy(p + 42, c->plant.label, D4_PLANT_LABEL_MAX);
     c->rx_error = 0;
-    queue(c, D4_MSG_HELLO_ACK, p, (uint8_t)D4_LEN_HELLO_ACK);
+    c->ref_error = 0;
+    d4_queue(c, D4_MSG_HELLO_ACK, p, (uint8_t)D4_LEN_HELLO_ACK);
 }
 
 static uint32_t out_of_range(const d4_core_t *c) { /* joints beyond their hard limits, bit i */
@@ -161,22 +167,36 @@ static uint32_t out_of_range(const d4_core_t *c) { /* joints beyond their hard l
 static void on_enable(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     uint8_t reply = D4_REPLY_OK;
     if (c->state == D4_STATE_DISABLED) {
-        zero_outputs(c);
-        c->state = D4_STATE_ENABLED;
-        c->seq_floor = f->seq; /* TORQUEs sent before this ENABLE are stale */
-        c->recovery = (uint8_t)out_of_range(c); /* section 8: limit recovery */
+        float g[4];
+        int ok = 1;
+        for (unsigned i = 0; i < D4_N_JOINTS; i++) {
+            g[i] = d4_get_f32(f->payload + 4 * i);
+            if (!(d4_is_finite(g[i]) && g[i] >= -c->cfg.gravity_limit && g[i] <= c->cfg.gravity_limit))
+                ok = 0;
+        }
+        if (c->mode == D4_MODE_STOP) {
+            reply = D4_REPLY_NOT_READY; /* the stop runs to its end first */
+        } else if (!ok) {
+            reply = D4_REPLY_BAD_VALUE;
+        } else {
+            c->state = D4_STATE_ENABLED;
+            c->seq_floor = f->seq; /* TORQUEs sent before this ENABLE are stale */
+            c->recovery = (uint8_t)out_of_range(c); /* section 8: limit recovery */
+            if (c->mode == D4_MODE_OFF) d4_start_hold(c, g); /* a powered hold goes on */
+            if (c->brake == D4_BRAKE_ENGAGED || c->brake == D4_BRAKE_ENGAGING) d4_brake_release(c);
+        }
     } else if (c->state == D4_STATE_IDLE) {
         reply = D4_REPLY_REFUSED_STATE;
     } else if (c->state != D4_STATE_ENABLED) {
         reply = D4_REPLY_REFUSED_FAULT;
     }
-    send_state(c, reply, now_us);
+    d4_send_state(c, reply, now_us);
 }
 
 static void on_disable(d4_core_t *c, uint32_t now_us) {
     uint8_t reply = D4_REPLY_OK;
     if (c->state == D4_STATE_ENABLED) {
-        zero_outputs(c);
+        d4_begin_stop(c);
         c->state = D4_STATE_DISABLED;
     } else if (c->state == D4_STATE_FAULT) {
         /* acknowledge: clear every latched fault except an input still active */
@@ -188,34 +208,38 @@ static void on_disable(d4_core_t *c, uint32_t now_us) {
     } else if (c->state == D4_STATE_ESTOP) {
         reply = D4_REPLY_REFUSED_FAULT;
     }
-    send_state(c, reply, now_us);
+    d4_send_state(c, reply, now_us);
 }
 
 static void on_torque(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
-    if (c->state == D4_STATE_ENABLED && c->running) { /* the law owns the outputs */
-        send_state(c, D4_REPLY_REFUSED_STATE, now_us);
+    if (c->state == D4_STATE_ENABLED && c->mode == D4_MODE_RUN) { /* the law owns the outputs */
+        d4_send_state(c, D4_REPLY_REFUSED_STATE, now_us);
         return;
     }
     if (c->state != D4_STATE_ENABLED) {
         int idle = c->state == D4_STATE_IDLE || c->state == D4_STATE_DISABLED;
-        send_state(c, idle ? D4_REPLY_REFUSED_STATE : D4_REPLY_REFUSED_FAULT, now_us);
+        d4_send_state(c, idle ? D4_REPLY_REFUSED_STATE : D4_REPLY_REFUSED_FAULT, now_us);
+        return;
+    }
+    if (!d4_brake_ready(c)) { /* the brake is still releasing: only the hold acts */
+        d4_send_state(c, D4_REPLY_NOT_READY, now_us);
         return;
     }
     if (!seq_newer(f->seq, c->seq_floor)) { /* stale before values: not even looked at */
-        send_state(c, D4_REPLY_STALE_SEQ, now_us);
+        d4_send_state(c, D4_REPLY_STALE_SEQ, now_us);
         return;
     }
     float tau[4];
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {
         tau[i] = d4_get_f32(f->payload + 4 * i);
-        if (!is_finite(tau[i])) {
-            trip(c, D4_FAULT_BAD_COMMAND); /* the reply reports it: no separate EVENT */
-            send_state(c, D4_REPLY_BAD_VALUE, now_us);
+        if (!d4_is_finite(tau[i])) {
+            d4_trip(c, D4_FAULT_BAD_COMMAND); /* the reply reports it: no separate EVENT */
+            d4_send_state(c, D4_REPLY_BAD_VALUE, now_us);
             return;
         }
     }
-    const float lim = c->cfg.torque_limit;
-    uint8_t clamped = 0;
+    const float lim = c->cfg.torque_limit, step = c->cfg.torque_step;
+    uint8_t clamped = 0, limited = 0;
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {
         float t = tau[i];
         if (t > lim) {
@@ -230,21 +254,31 @@ static void on_torque(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
                 (c->counts[i] < c->cfg.hard_lower[i] && t < 0.0f))
                 t = 0.0f;
         }
+        const float prev = c->torque[i]; /* the rate bound: from the torque output now */
+        if (t - prev > step) {
+            t = prev + step;
+            limited = 1;
+        } else if (t - prev < -step) {
+            t = prev - step;
+            limited = 1;
+        }
         c->torque[i] = t;
     }
     c->clamped = clamped;
+    c->rate_limited = limited;
+    c->mode = D4_MODE_TORQUE;
     c->seq_floor = f->seq;
     c->last_cmd_us = now_us;
-    c->armed = 1;
     c->torque_commands++;
-    send_state(c, D4_REPLY_OK, now_us);
+    d4_send_state(c, D4_REPLY_OK, now_us);
 }
 
 static void on_estop(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     c->faults |= D4_FAULT_ESTOP_HOST;
     c->estop_reason = f->payload[0]; /* any value: logged, no other effect */
-    enter(c, D4_STATE_ESTOP);
-    send_state(c, D4_REPLY_OK, now_us);
+    d4_begin_stop(c); /* category 1: the controlled stop, into ESTOP */
+    c->state = D4_STATE_ESTOP;
+    d4_send_state(c, D4_REPLY_OK, now_us);
 }
 
 static void on_estop_clear(d4_core_t *c, uint32_t now_us) {
@@ -257,183 +291,25 @@ static void on_estop_clear(d4_core_t *c, uint32_t now_us) {
             c->state = (c->faults & D4_LATCHED_FAULTS) ? D4_STATE_FAULT : rest_state(c);
         }
     }
-    send_state(c, reply, now_us);
-}
-
-/* ---- the on-board law (section 16) ----------------------------------------------------- */
-static void on_law(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
-    uint8_t reply = D4_REPLY_OK;
-    if (c->state == D4_STATE_IDLE || (c->state == D4_STATE_ENABLED && c->running)) {
-        reply = D4_REPLY_REFUSED_STATE;
-    } else if (c->state == D4_STATE_FAULT || c->state == D4_STATE_ESTOP) {
-        reply = D4_REPLY_REFUSED_FAULT;
-    } else {
-        d4_law_t law;
-        law.law = f->payload[0];
-        law.time_unit = d4_get_f32(f->payload + 1);
-        law.boundary_layer = d4_get_f32(f->payload + 5);
-        for (unsigned p = 0; p < 4; p++)
-            for (unsigned j = 0; j < 4; j++) law.gain[p][j] = d4_get_f32(f->payload + 9 + 16 * p + 4 * j);
-        if (d4_law_check(&law, c->cfg.full_scale_volts) != 0) {
-            reply = D4_REPLY_BAD_VALUE; /* refused, nothing changed, no fault */
-        } else {
-            c->law = law;
-            memset(&c->law_state, 0, sizeof c->law_state);
-            clear_buffer(c);
-        }
-    }
-    send_state(c, reply, now_us);
-}
-
-static int all_finite(const uint8_t *p, unsigned n) {
-    for (unsigned k = 0; k < n; k++)
-        if (!is_finite(d4_get_f32(p + 4 * k))) return 0;
-    return 1;
-}
-
-static void on_reference(d4_core_t *c, const d4_frame_t *f) {
-    uint32_t index = d4_get_u32(f->payload);
-    uint32_t ahead = index - c->run_tick; /* wraps to a huge number for a late sample */
-    if (c->state != D4_STATE_ENABLED || c->law.law == D4_LAW_NONE || ahead >= D4_REF_DEPTH ||
-        !all_finite(f->payload + 4, 12)) {
-        c->ref_error = 1;
-        c->ref_rejected++;
-        return;
-    }
-    d4_ref_t *r = &c->ref[index % D4_REF_DEPTH];
-    r->index = index;
-    for (unsigned i = 0; i < 4; i++) {
-        r->q[i] = d4_get_f32(f->payload + 4 + 4 * i);
-        r->dq[i] = d4_get_f32(f->payload + 20 + 4 * i);
-        r->ddq[i] = d4_get_f32(f->payload + 36 + 4 * i);
-    }
-    if (index + 1u > c->ref_end) c->ref_end = index + 1u;
-}
-
-static void on_residual(d4_core_t *c, const d4_frame_t *f) {
-    if (c->state != D4_STATE_ENABLED || c->law.law == D4_LAW_NONE || !all_finite(f->payload, 4)) {
-        c->ref_error = 1;
-        c->ref_rejected++;
-        return;
-    }
-    const float lim = c->cfg.torque_limit;
-    for (unsigned i = 0; i < 4; i++) {
-        float t = d4_get_f32(f->payload + 4 * i);
-        c->residual[i] = t > lim ? lim : (t < -lim ? -lim : t);
-    }
-}
-
-static void on_run(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
-    uint8_t reply = D4_REPLY_OK;
-    uint8_t run = f->payload[0];
-    uint16_t every = d4_get_u16(f->payload + 1), hold = d4_get_u16(f->payload + 3);
-    uint16_t ramp = d4_get_u16(f->payload + 5);
-    if (run == 0) {
-        if (c->state == D4_STATE_ENABLED && c->running) {
-            zero_outputs(c);
-            clear_buffer(c);
-        }
-    } else if (c->state != D4_STATE_ENABLED) {
-        reply = c->state == D4_STATE_FAULT || c->state == D4_STATE_ESTOP ? D4_REPLY_REFUSED_FAULT
-                                                                          : D4_REPLY_REFUSED_STATE;
-    } else if (c->running) {
-        /* already running: nothing to do (a retransmitted RUN), like ENABLE when ENABLED */
-    } else if (c->law.law == D4_LAW_NONE || c->ref[0].index != 0u) {
-        reply = D4_REPLY_REFUSED_STATE; /* a run starts with a law and its first sample */
-    } else if (run != 1 || every < 1 || ramp < 1) {
-        reply = D4_REPLY_BAD_VALUE;
-    } else {
-        c->running = 1;
-        c->armed = 0; /* no TORQUE stream: the buffer is the supervision */
-        c->report_every = every;
-        c->hold_periods = hold;
-        c->ramp_periods = ramp;
-        c->dry = c->ramp = 0;
-        memset(&c->law_state, 0, sizeof c->law_state);
-    }
-    send_state(c, reply, now_us);
-}
-
-static void send_report(d4_core_t *c, uint32_t tick, uint32_t now_us) {
-    uint8_t p[D4_LEN_REPORT];
-    uint32_t left = c->ref_end > tick + 1u ? c->ref_end - (tick + 1u) : 0u; /* still buffered */
-    d4_put_u32(p + 0, now_us);
-    d4_put_u32(p + 4, tick);
-    d4_put_u16(p + 8, (uint16_t)left);
-    p[10] = c->state;
-    d4_put_u32(p + 11, d4_core_flags(c));
-    for (unsigned i = 0; i < D4_N_JOINTS; i++) {
-        d4_put_u32(p + 15 + 4 * i, (uint32_t)c->counts[i]);
-        d4_put_f32(p + 31 + 4 * i, c->dq[i]);
-        d4_put_f32(p + 47 + 4 * i, c->torque[i]);
-    }
-    c->ref_error = 0;
-    queue(c, D4_MSG_REPORT, p, (uint8_t)D4_LEN_REPORT);
-}
-
-/* One tick of the run: take this tick's sample (or hold the last one), the law, the ramp. */
-static void run_tick(d4_core_t *c, uint32_t now_us) {
-    const d4_config_t *cfg = &c->cfg;
-    const uint32_t tick = c->run_tick;
-    d4_ref_t *r = &c->ref[tick % D4_REF_DEPTH];
-    if (r->index == tick && c->ramp == 0) {
-        c->last = *r;
-        c->have_ref = 1;
-        c->dry = 0;
-    } else {
-        c->dry++;
-    }
-    r->index = D4_REF_EMPTY;
-    float factor = 1.0f;
-    if (c->dry > c->hold_periods || !c->have_ref) {
-        c->ramp++;
-        if (c->ramp == 1) c->underruns++;
-        if (c->ramp >= c->ramp_periods || !c->have_ref) {
-            trip(c, D4_FAULT_BUFFER_UNDERRUN);
-            return;
-        }
-        factor = 1.0f - (float)c->ramp / (float)c->ramp_periods;
-    }
-    float q[4], u[4];
-    for (unsigned i = 0; i < 4; i++) q[i] = (float)c->counts[i] * cfg->resolution;
-    d4_law_step(&c->law, &c->law_state, q, c->dq, c->last.q, c->last.dq, c->last.ddq, cfg->dt, u);
-    const float lim = cfg->torque_limit, fsv = cfg->full_scale_volts;
-    uint8_t clamped = 0;
-    for (unsigned i = 0; i < 4; i++) {
-        float v = u[i] > fsv ? fsv : (u[i] < -fsv ? -fsv : u[i]);
-        float t = v * cfg->nm_per_volt + c->residual[i];
-        if (t > lim) {
-            t = lim;
-            clamped = 1;
-        } else if (t < -lim) {
-            t = -lim;
-            clamped = 1;
-        }
-        if ((c->recovery & (1u << i)) && ((c->counts[i] > cfg->hard_upper[i] && t > 0.0f) ||
-                                          (c->counts[i] < cfg->hard_lower[i] && t < 0.0f)))
-            t = 0.0f;
-        c->torque[i] = t * factor;
-    }
-    c->clamped = clamped;
-    if (tick % c->report_every == 0u) send_report(c, tick, now_us);
-    c->run_tick = tick + 1u;
+    d4_send_state(c, reply, now_us);
 }
 
 static void on_frame(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     c->last_rx_seq = f->seq;
+    c->last_frame_us = now_us; /* any valid frame feeds the hold's watchdog */
     c->frames_rx++;
     switch (f->type) {
     case D4_MSG_HELLO: on_hello(c, f, now_us); break;
     case D4_MSG_ENABLE: on_enable(c, f, now_us); break;
     case D4_MSG_DISABLE: on_disable(c, now_us); break;
     case D4_MSG_TORQUE: on_torque(c, f, now_us); break;
-    case D4_MSG_HEARTBEAT: send_state(c, D4_REPLY_OK, now_us); break; /* never feeds the watchdog */
+    case D4_MSG_HEARTBEAT: d4_send_state(c, D4_REPLY_OK, now_us); break; /* never feeds the watchdog */
     case D4_MSG_ESTOP: on_estop(c, f, now_us); break;
     case D4_MSG_ESTOP_CLEAR: on_estop_clear(c, now_us); break;
-    case D4_MSG_LAW: on_law(c, f, now_us); break;
-    case D4_MSG_REFERENCE: on_reference(c, f); break; /* not answered */
-    case D4_MSG_RESIDUAL: on_residual(c, f); break;   /* not answered */
-    case D4_MSG_RUN: on_run(c, f, now_us); break;
+    case D4_MSG_LAW: d4_on_law(c, f, now_us); break;
+    case D4_MSG_REFERENCE: d4_on_reference(c, f); break; /* not answered */
+    case D4_MSG_RESIDUAL: d4_on_residual(c, f); break;   /* not answered */
+    case D4_MSG_RUN: d4_on_run(c, f, now_us); break;
     default: break; /* the parser accepts host types only */
     }
 }
@@ -457,7 +333,7 @@ void d4_core_rx(d4_core_t *c, const uint8_t *data, uint32_t n, uint32_t now_us) 
 /* ---- the 1 kHz tick (sections 7 and 9) ---------------------------------------------------- */
 void d4_core_tick(d4_core_t *c, uint32_t now_us, const int32_t timer[4], uint32_t inputs) {
     const d4_config_t *cfg = &c->cfg;
-    const uint8_t state0 = c->state;
+    const uint8_t state0 = c->state, mode0 = c->mode, brake0 = c->brake;
     const uint32_t faults0 = c->faults;
     /* encoders: joint counts, wire counts, velocity as the difference over one tick */
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {
@@ -472,48 +348,62 @@ void d4_core_tick(d4_core_t *c, uint32_t now_us, const int32_t timer[4], uint32_
     }
     c->have_sample = 1;
     c->inputs = inputs;
-    /* e-stop button: latched in any state, an EVENT even when already in ESTOP */
+    /* e-stop button: latched in any state, an EVENT even when already in ESTOP; category 0 */
     if ((inputs & D4_IN_ESTOP) && !(c->faults & D4_FAULT_ESTOP_BUTTON)) {
         c->faults |= D4_FAULT_ESTOP_BUTTON;
-        enter(c, D4_STATE_ESTOP);
+        d4_power_off(c);
+        c->state = D4_STATE_ESTOP;
     }
-    /* drive alarms and encoder errors: latched in any state */
+    /* drive alarms and encoder errors: latched in any state; category 0 */
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {
         uint32_t bit = D4_FAULT_DRIVE_ALARM_1 << i;
-        if ((inputs & (D4_IN_ALARM_1 << i)) && !(c->faults & bit)) trip(c, bit);
+        if ((inputs & (D4_IN_ALARM_1 << i)) && !(c->faults & bit)) d4_trip0(c, bit);
     }
     if ((inputs & D4_IN_ENCODER_ERROR) && !(c->faults & D4_FAULT_ENCODER))
-        trip(c, D4_FAULT_ENCODER);
+        d4_trip0(c, D4_FAULT_ENCODER);
     /* limits guard the torque output: checked while ENABLED */
     if (c->state == D4_STATE_ENABLED) {
         uint32_t out = out_of_range(c);
         c->recovery &= (uint8_t)out; /* back inside: recovery over for that joint */
-        if (out & ~(uint32_t)c->recovery) trip(c, D4_FAULT_JOINT_LIMIT);
+        if (out & ~(uint32_t)c->recovery) d4_trip(c, D4_FAULT_JOINT_LIMIT);
     }
     if (c->state == D4_STATE_ENABLED) {
         for (unsigned i = 0; i < D4_N_JOINTS; i++) {
             float v = c->dq[i] < 0.0f ? -c->dq[i] : c->dq[i];
             if (v > cfg->hard_velocity) {
-                trip(c, D4_FAULT_OVERSPEED);
+                d4_trip(c, D4_FAULT_OVERSPEED);
                 break;
             }
         }
     }
-    if (c->state == D4_STATE_ENABLED && c->armed) {
+    if (c->state == D4_STATE_ENABLED && c->mode == D4_MODE_TORQUE) { /* the torque watchdog */
         uint32_t age = now_us - c->last_cmd_us;
         if (age > cfg->watchdog_periods * cfg->control_period_us) {
             c->watchdog_trips++;
             c->watchdog_latency_us = age;
-            trip(c, D4_FAULT_WATCHDOG);
+            d4_trip(c, D4_FAULT_WATCHDOG);
         }
     }
-    if (c->state == D4_STATE_ENABLED && c->running) run_tick(c, now_us);
-    /* at most one EVENT per tick, when the MCU changed its state or latched a flag itself */
-    if (c->state != state0 || c->faults != faults0) send_state(c, D4_REPLY_EVENT, now_us);
+    if (c->state == D4_STATE_ENABLED && c->mode == D4_MODE_HOLD) { /* the hold's watchdog */
+        uint32_t age = now_us - c->last_frame_us;
+        if (age > cfg->hold_timeout_periods * cfg->control_period_us) {
+            c->watchdog_trips++;
+            c->watchdog_latency_us = age;
+            d4_trip(c, D4_FAULT_WATCHDOG);
+        }
+    }
+    d4_brake_tick(c);
+    if (c->mode == D4_MODE_HOLD) d4_hold_law(c);
+    else if (c->mode == D4_MODE_RUN) d4_run_tick(c, now_us);
+    else if (c->mode == D4_MODE_STOP) d4_stop_tick(c);
+    /* at most one EVENT per tick, when the MCU changed its state, mode or brake, or latched a
+     * flag, by itself */
+    if (c->state != state0 || c->faults != faults0 || c->mode != mode0 || c->brake != brake0)
+        d4_send_state(c, D4_REPLY_EVENT, now_us);
 }
 
 void d4_core_plant_fault(d4_core_t *c, uint32_t now_us) {
     if (c->faults & D4_FAULT_PLANT) return;
-    trip(c, D4_FAULT_PLANT);
-    send_state(c, D4_REPLY_EVENT, now_us);
+    d4_trip0(c, D4_FAULT_PLANT);
+    d4_send_state(c, D4_REPLY_EVENT, now_us);
 }

@@ -5,15 +5,50 @@
 
 static int finite_in(float x, float lo, float hi) { return x == x && x >= lo && x <= hi; }
 
-int d4_law_check(const d4_law_t *law, float full_scale_volts) {
+/* (kp, kd, ki) of one joint as a PD+I around e = 0 (law.py effective_gains, in float32). */
+static void effective(const d4_law_t *law, unsigned j, float *kp, float *kd, float *ki) {
+    const float a = law->gain[0][j], b = law->gain[1][j], c = law->gain[2][j];
+    const float beta = law->gain[3][j], t = law->time_unit, phi = law->boundary_layer;
+    if (law->law == D4_LAW_PID || law->law == D4_LAW_SPID) {
+        *kp = a + 4.0f * beta * (c * t);
+        *kd = c * t;
+        *ki = b + 4.0f * beta * a;
+        return;
+    }
+    *kp = b * a + 4.0f * beta * ((a + b) * t);
+    *kd = (a + b) * t;
+    if (phi > 0.0f) {
+        *kp = *kp + c * a / phi;
+        *kd = *kd + c * t / phi;
+    }
+    *ki = 4.0f * beta * (b * a);
+}
+
+static int finite(float x) { return x == x && x - x == 0.0f; }
+
+int d4_law_check(const d4_law_t *law, const d4_law_bounds_t *bd) {
     if (law->law > D4_LAW_SSMC) return -1;
-    if (!finite_in(law->time_unit, 1e-6f, 1.0f)) return -1;
+    if (!finite_in(law->time_unit, bd->period, 1.0f)) return -1;
     if (!finite_in(law->boundary_layer, 0.0f, 1e6f)) return -1;
+    if (!finite_in(law->residual_limit, 0.0f, bd->torque_limit)) return -1;
+    if (law->law == D4_LAW_NONE) {
+        for (unsigned p = 0; p < 4; p++)
+            for (unsigned j = 0; j < 4; j++)
+                if (!finite(law->gain[p][j])) return -1;
+        return 0;
+    }
     for (unsigned j = 0; j < 4; j++) {
-        for (unsigned p = 0; p < 3; p++) /* kp ki kd / lam k: >= 0, bounded */
+        for (unsigned p = 0; p < 3; p++) /* kp ki kd / lam k eta: >= 0, bounded */
             if (!finite_in(law->gain[p][j], 0.0f, 1e5f)) return -1;
         if (!finite_in(law->gain[3][j], 0.0f, 1e3f)) return -1; /* beta, 1/s */
-        if (law->law >= D4_LAW_SMC && law->gain[2][j] > full_scale_volts) return -1; /* eta */
+        if (law->law >= D4_LAW_SMC) {
+            if (law->gain[2][j] > bd->full_scale_volts) return -1; /* eta */
+            if (law->boundary_layer == 0.0f && law->gain[2][j] > D4_LAW_ETA_SIGN_MAX) return -1;
+        }
+        float kp, kd, ki;
+        effective(law, j, &kp, &kd, &ki);
+        if (!(kp <= bd->kp_max && kd <= bd->kd_max)) return -1;
+        if (kd < D4_LAW_KD_PER_KP * kp || ki > D4_LAW_KI_PER_KP * kp) return -1;
     }
     return 0;
 }

@@ -26,8 +26,22 @@ typedef struct {
     uint32_t law;           /* D4_LAW_* */
     float time_unit;        /* T, s */
     float boundary_layer;   /* phi; 0: sign(s) */
+    float residual_limit;   /* N*m: the RESIDUAL's bound (the residual agent's authority) */
     float gain[4][4];       /* [parameter][joint]: PID kp ki kd beta; SMC lam k eta beta */
 } d4_law_t;
+
+/* What a LAW may ask (docs/protocol.md 8c): the loop at the lightest pose with one period of
+ * delay stays stable. The ratios are fixed; the bounds come from the configuration. */
+typedef struct {
+    float full_scale_volts;  /* eta at most this */
+    float torque_limit;      /* residual_limit at most this */
+    float period;            /* T at least this */
+    float kp_max;            /* V/deg: the effective proportional gain */
+    float kd_max;            /* V*s/deg: the effective derivative gain */
+} d4_law_bounds_t;
+#define D4_LAW_KD_PER_KP 0.002f /* s: kd_eff >= this x kp_eff */
+#define D4_LAW_KI_PER_KP 20.0f  /* 1/s: ki_eff <= this x kp_eff */
+#define D4_LAW_ETA_SIGN_MAX 1.0f /* V: eta with sign(s), phi = 0 */
 
 typedef struct {
     float integral[4];      /* int x dt (PID, SPID), deg*s */
@@ -35,7 +49,7 @@ typedef struct {
 } d4_law_state_t;
 
 /* Checks a law's parameters: 0 when usable, -1 when out of range (refused by the MCU). */
-int d4_law_check(const d4_law_t *law, float full_scale_volts);
+int d4_law_check(const d4_law_t *law, const d4_law_bounds_t *b);
 
 /* One step: u (V) from the joint state and the reference (rad, rad/s, rad/s^2), dt in s. */
 void d4_law_step(const d4_law_t *law, d4_law_state_t *st, const float q[4], const float dq[4],

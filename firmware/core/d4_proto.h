@@ -8,8 +8,8 @@
 
 #include <stdint.h>
 
-#define D4_PROTOCOL_VERSION 3u
-#define D4_SCHEMA_HASH 0x855017F9u
+#define D4_PROTOCOL_VERSION 4u
+#define D4_SCHEMA_HASH 0xBB21D6E1u
 
 #define D4_SYNC0 0xA5u
 #define D4_SYNC1 0x5Au
@@ -37,19 +37,19 @@
 
 /* payload sizes (bytes), fixed per type */
 #define D4_LEN_HELLO 10u
-#define D4_LEN_ENABLE 0u
+#define D4_LEN_ENABLE 16u
 #define D4_LEN_DISABLE 0u
 #define D4_LEN_TORQUE 16u
 #define D4_LEN_HEARTBEAT 0u
 #define D4_LEN_ESTOP 1u
 #define D4_LEN_ESTOP_CLEAR 0u
-#define D4_LEN_LAW 73u
+#define D4_LEN_LAW 77u
 #define D4_LEN_REFERENCE 52u
 #define D4_LEN_RESIDUAL 16u
-#define D4_LEN_RUN 7u
-#define D4_LEN_HELLO_ACK 30u
-#define D4_LEN_STATE 62u
-#define D4_LEN_REPORT 63u
+#define D4_LEN_RUN 5u
+#define D4_LEN_HELLO_ACK 106u
+#define D4_LEN_STATE 64u
+#define D4_LEN_REPORT 67u
 
 /* MCU states */
 #define D4_STATE_IDLE 0u
@@ -68,6 +68,7 @@
 #define D4_REPLY_SCHEMA_MISMATCH 6u
 #define D4_REPLY_PERIOD_MISMATCH 7u
 #define D4_REPLY_ESTOP_ACTIVE 8u
+#define D4_REPLY_NOT_READY 9u
 #define D4_REPLY_EVENT 0xFFu
 
 /* fault_flags bits */
@@ -86,12 +87,31 @@
 #define D4_FAULT_UNDERRUN_HOLD (1u << 15)  /* live */
 #define D4_FAULT_RX_ERROR (1u << 16)       /* live */
 #define D4_FAULT_REF_ERROR (1u << 17)      /* live */
+#define D4_FAULT_TRACKING (1u << 18)
+#define D4_FAULT_BRAKE_SLIP (1u << 19)
+#define D4_FAULT_RATE_LIMITED (1u << 20)   /* live */
+#define D4_FAULT_RESIDUAL_STALE (1u << 21) /* live */
+
+/* modes (STATE, REPORT): what produces the torque output */
+#define D4_MODE_OFF 0u
+#define D4_MODE_HOLD 1u
+#define D4_MODE_TORQUE 2u
+#define D4_MODE_RUN 3u
+#define D4_MODE_STOP 4u
+
+/* brake states (STATE, REPORT) */
+#define D4_BRAKE_NONE 0u
+#define D4_BRAKE_ENGAGED 1u
+#define D4_BRAKE_RELEASING 2u
+#define D4_BRAKE_RELEASED 3u
+#define D4_BRAKE_ENGAGING 4u
 
 #define D4_DRIVE_ALARMS (0xFu << 8)
 #define D4_ESTOP_FAULTS (D4_FAULT_ESTOP_HOST | D4_FAULT_ESTOP_BUTTON)
 #define D4_LATCHED_FAULTS                                                                      \
     (D4_FAULT_WATCHDOG | D4_FAULT_BAD_COMMAND | D4_FAULT_JOINT_LIMIT | D4_FAULT_OVERSPEED |    \
-     D4_FAULT_ENCODER | D4_DRIVE_ALARMS | D4_FAULT_PLANT | D4_FAULT_BUFFER_UNDERRUN)
+     D4_FAULT_ENCODER | D4_DRIVE_ALARMS | D4_FAULT_PLANT | D4_FAULT_BUFFER_UNDERRUN |       \
+     D4_FAULT_TRACKING | D4_FAULT_BRAKE_SLIP)
 
 /* board inputs sampled at the tick (bitfield passed to d4_tick) */
 #define D4_IN_ESTOP (1u << 0)        /* e-stop button pressed */

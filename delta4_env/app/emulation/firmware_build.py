@@ -57,6 +57,8 @@ CORE = (
     "core/d4_frame.c",
     "core/d4_law.c",
     "core/d4_core.c",
+    "core/d4_run.c",
+    "core/d4_stop.c",
     "core/d4_app.c",
 )
 MAILBOX = ("boards/host/board_mailbox.c",)

@@ -29,13 +29,16 @@ from delta4_env.app.emulation.mcu_config import (
 )
 from delta4_env.app.emulation.mcu_law import LawState
 from delta4_env.app.emulation.mcu_run import McuRun
+from delta4_env.app.emulation.mcu_stop import McuStop
 from delta4_env.backends.serial.law import LawParams
 from delta4_env.backends.serial.protocol import (
     ESTOP_FAULTS,
     LATCHED_FAULTS,
     N_JOINTS,
+    Brake,
     Fault,
     McuState,
+    Mode,
     MsgType,
     Reply,
     encode,
@@ -55,11 +58,11 @@ def _i32(x: int) -> int:
     return x - (1 << 32) if x & 0x80000000 else x
 
 
-class Mcu(McuRun):
+class Mcu(McuRun, McuStop):
     """The reference MCU. Feed it bytes and 1 kHz ticks; it returns the bytes to send back.
 
-    :attr:`torque` is what it outputs to the drives (zero unless ENABLED), :attr:`servo_on`
-    the SON lines.
+    :attr:`torque` is what it outputs to the drives, :attr:`servo_on` the SON lines,
+    :attr:`brake_released` the brake output.
     """
 
     kind = "python"
@@ -70,8 +73,8 @@ class Mcu(McuRun):
         self.state = McuState.IDLE
         self.faults = 0
         self.session_open = False
-        self._armed = False
         self._clamped = False
+        self._rate_limited = False
         self._rx_error = False
         self._recovery = 0
         self._have_sample = False
@@ -81,6 +84,7 @@ class Mcu(McuRun):
         self._tx_seq = 0
         self._last_rx_seq = 0
         self._last_cmd_us = 0
+        self._last_frame_us = 0
         self._prev = [0] * N_JOINTS
         self.counts = [0] * N_JOINTS
         self._dq = [F32(0.0)] * N_JOINTS
@@ -97,17 +101,21 @@ class Mcu(McuRun):
         self.law: LawParams | None = None
         self._gains32: list[list[np.float32]] = []
         self._law_state = LawState()
-        self.running = False
         self._ref_error = False
         self._have_ref = False
-        self._report_every = self._hold = self._ramp_periods = 1
+        self._report_every = self._hold = 1
         self.run_tick = 0
         self._ref_end = 0
         self._dry = 0
-        self._ramp = 0
+        self._track = 0
         self.ref_rejected = 0
         self.underruns = 0
-        self._residual = [F32(0.0)] * N_JOINTS
+        self._residual = [F32(0.0)] * N_JOINTS  # applied (rate-limited)
+        self._res_cmd = [F32(0.0)] * N_JOINTS  # as received, within the LAW's residual_limit
+        self._res_age = 0
+        self._res_seen = False
+        self._res_limit = F32(0.0)
+        self._offset = [F32(0.0)] * N_JOINTS  # RUN's bumpless transfer
         self._last: tuple | None = None
         self._ref: dict[int, tuple] = {}  # slot -> (index, q, dq, ddq) as float32 lists
         self._res32 = F32(config.resolution32)
@@ -121,6 +129,8 @@ class Mcu(McuRun):
         self._lo = config.hard_lower_counts
         self._hi = config.hard_upper_counts
         self._cpr = config.counts_per_rev
+        self._step = F32(config.torque_step)
+        self._stop_init()
 
     def close(self) -> None:
         """Nothing to release (the interface of the three MCUs)."""
@@ -133,7 +143,11 @@ class Mcu(McuRun):
 
     @property
     def servo_on(self) -> bool:
-        return self.state == McuState.ENABLED
+        return self.mode != Mode.OFF
+
+    @property
+    def running(self) -> bool:
+        return self.mode == Mode.RUN
 
     @property
     def dq(self) -> list[float]:
@@ -144,6 +158,10 @@ class Mcu(McuRun):
         f = self.faults
         if self._clamped:
             f |= Fault.TORQUE_CLAMPED
+        if self._rate_limited:
+            f |= Fault.RATE_LIMITED
+        if self.running and self._res_seen and self._res_age > self.config.residual_timeout_periods:
+            f |= Fault.RESIDUAL_STALE
         if self._recovery:
             f |= Fault.LIMIT_RECOVERY
         if self.running and self._dry:
@@ -171,6 +189,9 @@ class Mcu(McuRun):
             self._tx_seq,
             self._seq_floor,
             self._recovery,
+            int(self.mode),
+            int(self.brake),
+            self.brake_released,
         )
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -192,7 +213,7 @@ class Mcu(McuRun):
         """The 1 kHz tick: encoder timer counts and board inputs (``IN_*``) sampled now."""
         now_us &= 0xFFFFFFFF
         cfg = self.config
-        state0, faults0 = self.state, self.faults
+        state0, faults0, mode0, brake0 = self.state, self.faults, self.mode, self.brake
         for i in range(N_JOINTS):
             j = _i32(cfg.enc_sign[i] * int(timer[i]) + cfg.enc_offset[i])
             self.counts[i] = _div_round(j * (1 << cfg.encoder_bits), self._cpr)
@@ -205,14 +226,15 @@ class Mcu(McuRun):
         self._have_sample = True
         self.inputs = inputs
         if inputs & IN_ESTOP and not self.faults & Fault.ESTOP_BUTTON:
-            self.faults |= Fault.ESTOP_BUTTON
-            self._enter(McuState.ESTOP)
+            self.faults |= Fault.ESTOP_BUTTON  # category 0: the button removes power
+            self._power_off()
+            self.state = McuState.ESTOP
         for i in range(N_JOINTS):
             bit = int(Fault.DRIVE_ALARM_1) << i
             if inputs & (IN_ALARM_1 << i) and not self.faults & bit:
-                self._trip(bit)
+                self._trip0(bit)
         if inputs & IN_ENCODER_ERROR and not self.faults & Fault.ENCODER:
-            self._trip(Fault.ENCODER)
+            self._trip0(Fault.ENCODER)
         if self.state == McuState.ENABLED:
             out = self._out_of_range()
             self._recovery &= out
@@ -225,22 +247,33 @@ class Mcu(McuRun):
             and any(abs(v) > vmax for v in self._dq)
         ):
             self._trip(Fault.OVERSPEED)
-        if self.state == McuState.ENABLED and self._armed:
+        if self.state == McuState.ENABLED and self.mode == Mode.TORQUE:
             age = (now_us - self._last_cmd_us) & 0xFFFFFFFF
             if age > cfg.watchdog_periods * cfg.period_us:
                 self.watchdog_trips += 1
                 self.watchdog_latency_us = age
                 self._trip(Fault.WATCHDOG)
-        if self.state == McuState.ENABLED and self.running:
+        if self.state == McuState.ENABLED and self.mode == Mode.HOLD:
+            age = (now_us - self._last_frame_us) & 0xFFFFFFFF
+            if age > cfg.hold_timeout_periods * cfg.period_us:
+                self.watchdog_trips += 1
+                self.watchdog_latency_us = age
+                self._trip(Fault.WATCHDOG)
+        self._brake_tick()
+        if self.mode == Mode.HOLD:
+            self._hold_law()
+        elif self.mode == Mode.RUN:
             self._run_tick(now_us)
-        if self.state != state0 or self.faults != faults0:
+        elif self.mode == Mode.STOP:
+            self._stop_tick()
+        if (self.state, self.faults, self.mode, self.brake) != (state0, faults0, mode0, brake0):
             self._state_frame(Reply.EVENT, now_us)
         return self._flush()
 
     def plant_fault(self, now_us: int) -> bytes:
         """Emulator only: the simulated plant raised; a latched PLANT fault."""
         if not self.faults & Fault.PLANT:
-            self._trip(Fault.PLANT)
+            self._trip0(Fault.PLANT)
             self._state_frame(Reply.EVENT, now_us & 0xFFFFFFFF)
         return self._flush()
 
@@ -252,11 +285,12 @@ class Mcu(McuRun):
 
     def _frame(self, type_: int, seq: int, payload: bytes, now: int) -> None:
         self._last_rx_seq = seq
+        self._last_frame_us = now  # any valid frame feeds the hold's watchdog
         self.frames_rx += 1
         if type_ == MsgType.HELLO:
             self._hello(seq, payload, now)
         elif type_ == MsgType.ENABLE:
-            self._enable(seq, now)
+            self._enable(seq, payload, now)
         elif type_ == MsgType.DISABLE:
             self._disable(now)
         elif type_ == MsgType.TORQUE:
@@ -266,7 +300,8 @@ class Mcu(McuRun):
         elif type_ == MsgType.ESTOP:
             self.faults |= Fault.ESTOP_HOST
             self.estop_reason = payload[0]
-            self._enter(McuState.ESTOP)
+            self._begin_stop()  # category 1: the controlled stop, into ESTOP
+            self.state = McuState.ESTOP
             self._state_frame(Reply.OK, now)
         elif type_ == MsgType.ESTOP_CLEAR:
             self._estop_clear(now)
@@ -299,10 +334,11 @@ class Mcu(McuRun):
         else:
             self.session_open = False
         if not latched:
-            self._zero()
+            self._begin_stop()
             self.state = McuState.DISABLED if reply == Reply.OK else McuState.IDLE
         flags = self.flags()
         self._rx_error = False
+        self._ref_error = False
         self._send(
             encode(
                 MsgType.HELLO_ACK,
@@ -319,19 +355,38 @@ class Mcu(McuRun):
                 torque_limit=float(self._limit),
                 fault_flags=flags,
                 mcu_time_us=now,
+                hold_timeout_periods=cfg.hold_timeout_periods,
+                brake=int(cfg.brake),
+                brake_release_ms=(cfg.brake_delay_periods + cfg.brake_release_periods)
+                * cfg.period_us
+                // 1000,
+                brake_engage_ms=cfg.brake_engage_periods * cfg.period_us // 1000,
+                simulated=int(cfg.simulated),
+                plant_hash=cfg.plant_hash,
+                plant_label=cfg.plant_label_bytes,
             )
         )
 
     def _out_of_range(self) -> int:
         return sum(1 << i for i, c in enumerate(self.counts) if not self._lo <= c <= self._hi)
 
-    def _enable(self, seq: int, now: int) -> None:
+    def _enable(self, seq: int, payload: bytes, now: int) -> None:
         reply = Reply.OK
+        g = np.frombuffer(payload, dtype="<f4")
+        glim = F32(self.config.gravity_limit)
         if self.state == McuState.DISABLED:
-            self._zero()
-            self.state = McuState.ENABLED
-            self._seq_floor = seq  # TORQUEs sent before this ENABLE are stale
-            self._recovery = self._out_of_range()
+            if self.mode == Mode.STOP:
+                reply = Reply.NOT_READY  # the stop runs to its end first
+            elif not all(np.isfinite(x) and -glim <= x <= glim for x in g):
+                reply = Reply.BAD_VALUE
+            else:
+                self.state = McuState.ENABLED
+                self._seq_floor = seq  # TORQUEs sent before this ENABLE are stale
+                self._recovery = self._out_of_range()
+                if self.mode == Mode.OFF:
+                    self._start_hold([F32(x) for x in g])
+                if self.brake in (Brake.ENGAGED, Brake.ENGAGING):
+                    self._brake_release()
         elif self.state == McuState.IDLE:
             reply = Reply.REFUSED_STATE
         elif self.state != McuState.ENABLED:
@@ -341,7 +396,7 @@ class Mcu(McuRun):
     def _disable(self, now: int) -> None:
         reply = Reply.OK
         if self.state == McuState.ENABLED:
-            self._zero()
+            self._begin_stop()
             self.state = McuState.DISABLED
         elif self.state == McuState.FAULT:
             still = ((self.inputs >> 1) & 0xF) << 8
@@ -364,6 +419,9 @@ class Mcu(McuRun):
             idle = self.state in (McuState.IDLE, McuState.DISABLED)
             self._state_frame(Reply.REFUSED_STATE if idle else Reply.REFUSED_FAULT, now)
             return
+        if not self.brake_ready:  # the brake is still releasing: only the hold acts
+            self._state_frame(Reply.NOT_READY, now)
+            return
         if not seq_newer(seq, self._seq_floor):  # stale before values: not even looked at
             self._state_frame(Reply.STALE_SEQ, now)
             return
@@ -372,8 +430,8 @@ class Mcu(McuRun):
             self._trip(Fault.BAD_COMMAND)  # the reply reports it: no separate EVENT
             self._state_frame(Reply.BAD_VALUE, now)
             return
-        lim = self._limit
-        clamped = False
+        lim, step = self._limit, self._step
+        clamped = limited = False
         for i in range(N_JOINTS):
             t = F32(tau[i])
             if t > lim:
@@ -384,11 +442,17 @@ class Mcu(McuRun):
                 (self.counts[i] > self._hi and t > 0) or (self.counts[i] < self._lo and t < 0)
             ):
                 t = F32(0.0)
+            prev = self._torque[i]  # the rate bound: from the torque output now
+            if t - prev > step:
+                t, limited = prev + step, True
+            elif t - prev < -step:
+                t, limited = prev - step, True
             self._torque[i] = t
         self._clamped = clamped
+        self._rate_limited = limited
+        self.mode = Mode.TORQUE
         self._seq_floor = seq
         self._last_cmd_us = now
-        self._armed = True
         self.torque_commands += 1
         self._state_frame(Reply.OK, now)
 
@@ -406,26 +470,31 @@ class Mcu(McuRun):
     def _rest_state(self) -> McuState:
         return McuState.DISABLED if self.session_open else McuState.IDLE
 
-    def _zero(self) -> None:
-        self._torque = [F32(0.0)] * N_JOINTS
-        self._residual = [F32(0.0)] * N_JOINTS
-        self._clamped = False
-        self._armed = False
-        self._recovery = 0
+    def _end_run(self) -> None:
+        """The outputs leave TORQUE or RUN: the run ends, its buffer and residual go."""
         if self.running:
             self._clear_buffer()
-        self.running = False
+        self._residual = [F32(0.0)] * N_JOINTS
+        self._res_cmd = [F32(0.0)] * N_JOINTS
+        self._res_seen = False
+        self._clamped = False
+        self._rate_limited = False
         self._dry = 0
-        self._ramp = 0
-
-    def _enter(self, state: McuState) -> None:
-        self._zero()
-        self.state = state
+        self._track = 0
 
     def _trip(self, bit: int) -> None:
+        """Latch ``bit``; a category-1 fault: FAULT, the controlled stop (section 9)."""
         self.faults |= int(bit)
+        self._begin_stop()
         if self.state not in (McuState.FAULT, McuState.ESTOP):
-            self._enter(McuState.FAULT)
+            self.state = McuState.FAULT
+
+    def _trip0(self, bit: int) -> None:
+        """Latch ``bit``; a category-0 fault: servo off and the brake at once."""
+        self.faults |= int(bit)
+        self._power_off()
+        if self.state not in (McuState.FAULT, McuState.ESTOP):
+            self.state = McuState.FAULT
 
     def _next_seq(self) -> int:
         self._tx_seq = (self._tx_seq + 1) & 0xFFFF  # the first frame after boot carries SEQ 1
@@ -441,6 +510,7 @@ class Mcu(McuRun):
     def _state_frame(self, reply: Reply, now: int) -> None:
         flags = self.flags()
         self._rx_error = False
+        self._ref_error = False
         if reply == Reply.EVENT:
             self.events += 1
         self._send(
@@ -456,6 +526,8 @@ class Mcu(McuRun):
                 counts=self.counts,
                 dq=[float(x) for x in self._dq],
                 tau_applied=list(self.torque),
+                mode=int(self.mode),
+                brake=int(self.brake),
             )
         )
 

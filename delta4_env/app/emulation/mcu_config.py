@@ -9,7 +9,12 @@ from typing import Protocol
 
 import numpy as np
 
-from delta4_env.backends.serial.protocol import PROTOCOL_VERSION, SCHEMA_HASH, McuState
+from delta4_env.backends.serial.protocol import (
+    PLANT_LABEL_MAX,
+    PROTOCOL_VERSION,
+    SCHEMA_HASH,
+    McuState,
+)
 from delta4_env.description import RobotDescription
 
 # board inputs sampled at the tick (firmware/core/d4_proto.h D4_IN_*)
@@ -43,6 +48,46 @@ class McuConfig:
     full_scale_volts: float = 8.0  # V: the analog command's range (command_full_scale_volts)
     version: int = PROTOCOL_VERSION
     schema_hash: int = SCHEMA_HASH
+    # the holding brake (docs/protocol.md 8b): HG-KN43B-class figures (rig-safety-notes.md)
+    brake: bool = True
+    brake_delay_periods: int = 10  # servo-on -> brake release command (drive torque up)
+    brake_release_periods: int = 30  # release command -> released
+    brake_engage_periods: int = 20  # engage command -> holding
+    # the hold (ENABLE, RUN 0, the end of a stop without a brake): a joint PID in SI units
+    hold_timeout_periods: int = 250  # no valid frame for this long in the hold: WATCHDOG stop
+    hold_kp: float = 60.0  # N*m/rad
+    hold_kd: float = 1.5  # N*m*s/rad
+    hold_ki: float = 300.0  # N*m/(rad*s)
+    hold_integral_limit: float = 1.0  # N*m: the integrator (the gravity it holds) is bounded
+    gravity_limit: float = 1.0  # N*m: ENABLE's gravity feed-forward, |g| at most this
+    # the controlled stop (category 1)
+    stop_decel: float = 10.0  # rad/s^2: the reference decelerates at this rate
+    still_velocity: float = 0.05  # rad/s: standstill below this ...
+    still_periods: int = 20  # ... for this many periods
+    stop_timeout_periods: int = 300  # the brake engages after this long whatever the speed
+    engage_hold_periods: int = 50  # torque kept after the engage command (2.5 x engage)
+    release_periods: int = 20  # the torque ramps to zero over this many periods
+    slip_limit: float = math.radians(0.2)  # rad: motion while releasing = the brake slips
+    # commands checked against the physics
+    torque_step: float = 0.5  # N*m per period: TORQUE's rate bound
+    residual_step: float = 0.05  # N*m per period: the residual's rate bound
+    residual_timeout_periods: int = 30  # no RESIDUAL for this long: it decays to zero
+    ref_lower: float = -math.inf  # rad: REFERENCE q within [ref_lower, ref_upper]
+    ref_upper: float = math.inf
+    ref_velocity: float = math.inf  # rad/s: |dq| bound of a sample
+    ref_accel: float = 200.0  # rad/s^2: |ddq| bound of a sample
+    ref_step: float = math.radians(0.05)  # rad: q_k vs q_k-1 + T (dq_k + dq_k-1) / 2
+    first_tolerance: float = math.radians(0.5)  # rad: the run's first sample vs the pose
+    first_velocity: float = 0.05  # rad/s: |dq| of the run's first sample
+    track_limit: float = math.radians(3.0)  # rad: |q_d - q| beyond this ...
+    track_periods: int = 20  # ... for this many periods: TRACKING stop
+    transfer_periods: int = 200  # RUN's bumpless transfer: the offset decays over this long
+    law_kp_max: float = 150.0  # V/deg: the effective proportional gain of a LAW (8c)
+    law_kd_max: float = 1.0  # V*s/deg: the effective derivative gain of a LAW
+    # the plant behind the board (HELLO_ACK): the emulator's, or the real rig
+    simulated: bool = True
+    plant_label: str = "unknown plant"
+    plant_hash: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.watchdog_periods, bool) or not (
@@ -59,6 +104,27 @@ class McuConfig:
             raise ValueError("timer_counts_per_rev must be >= 1")
         if any(s not in (1, -1) for s in self.enc_sign):
             raise ValueError(f"enc_sign must be +1 or -1 per joint, got {self.enc_sign!r}")
+        if len(self.plant_label.encode("utf-8")) > PLANT_LABEL_MAX:
+            raise ValueError(f"plant_label must be at most {PLANT_LABEL_MAX} bytes of UTF-8")
+        if not 0 <= self.plant_hash <= 0xFFFFFFFF:
+            raise ValueError(f"plant_hash must be a u32, got {self.plant_hash!r}")
+        periods = (
+            "brake_delay_periods",
+            "brake_release_periods",
+            "brake_engage_periods",
+            "hold_timeout_periods",
+            "still_periods",
+            "stop_timeout_periods",
+            "engage_hold_periods",
+            "release_periods",
+            "residual_timeout_periods",
+            "track_periods",
+            "transfer_periods",
+        )
+        for name in periods:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, int) and 1 <= v <= 0xFFFF):
+                raise ValueError(f"{name} must be 1..65535, got {v!r}")
 
     @classmethod
     def from_description(
@@ -71,7 +137,8 @@ class McuConfig:
         **changes: object,
     ) -> McuConfig:
         """Limits from a description: hard joint band ``limit_margin`` outside the description's;
-        the clamp at the torque of full-scale volts (``command_full_scale_torque``)."""
+        the clamp at the torque of full-scale volts (``command_full_scale_torque``); a
+        REFERENCE within the description's joint range at half the overspeed limit."""
         values: dict[str, object] = {
             "control_dt": control_dt,
             "watchdog_periods": watchdog_periods,
@@ -81,9 +148,17 @@ class McuConfig:
             "hard_lower": desc.joint_lower - limit_margin,
             "hard_upper": desc.joint_upper + limit_margin,
             "hard_velocity": desc.max_joint_velocity * velocity_factor,
+            "ref_lower": desc.joint_lower,
+            "ref_upper": desc.joint_upper,
+            "ref_velocity": 0.5 * desc.max_joint_velocity * velocity_factor,
         }
         values.update(changes)
         return cls(**values)  # type: ignore[arg-type]
+
+    @property
+    def plant_label_bytes(self) -> bytes:
+        """HELLO_ACK's plant_label: UTF-8, NUL-padded to its 64 bytes."""
+        return self.plant_label.encode("utf-8").ljust(PLANT_LABEL_MAX, b"\0")
 
     @property
     def period_us(self) -> int:
@@ -161,6 +236,9 @@ class McuStatus:
     tx_seq: int
     seq_floor: int
     recovery: int
+    mode: int = 0  # protocol.Mode
+    brake: int = 0  # protocol.Brake
+    brake_released: bool = False  # the brake output (coil energised)
 
 
 class McuCore(Protocol):
@@ -180,6 +258,9 @@ class McuCore(Protocol):
 
     @property
     def servo_on(self) -> bool: ...
+
+    @property
+    def brake_released(self) -> bool: ...
 
     def status(self) -> McuStatus: ...
 

@@ -75,8 +75,14 @@ def session(
         schema = proto.SCHEMA_HASH if good else proto.SCHEMA_HASH ^ rng.randrange(1, 256)
         return frame(M.HELLO, version=config.version, schema_hash=schema, control_period_us=1000)
 
+    def enable() -> bytes:
+        g = [rng.uniform(-0.8, 0.8) for _ in range(4)]
+        if rng.random() < 0.05:  # beyond the MCU's bound: BAD_VALUE
+            g[rng.randrange(4)] = rng.choice((3.0, -3.0, math.nan))
+        return frame(M.ENABLE, gravity=g)
+
     def recover() -> bytes:
-        return frame(M.DISABLE) + frame(M.ESTOP_CLEAR) + frame(M.DISABLE) + frame(M.ENABLE)
+        return frame(M.DISABLE) + frame(M.ESTOP_CLEAR) + frame(M.DISABLE) + enable()
 
     def spoil(data: bytes) -> bytes:
         b = bytearray(data)
@@ -91,10 +97,13 @@ def session(
         stats.damaged += 1
         return bytes(b)
 
-    start = hello() + frame(M.ENABLE)
+    start = hello() + enable()
     events.append(Event("R", t_us + 10, start))
     phase = [rng.uniform(0, math.tau) for _ in range(4)]
     run_index = -1  # next reference index streamed while an on-board law runs; -1: torque mode
+    run_at = -1  # period at which the prefilled run is started (the brake released by then)
+    period = 0
+    rest: list[float] | None = None  # a reference holding this pose (None: a moving one)
     laws = [
         (1, 1.0, (40.0, 0.5, 0.2, 0.0)),
         (2, 1.0, (40.0, 0.5, 0.2, 2.0)),
@@ -103,6 +112,8 @@ def session(
     ]
 
     def reference(index: int) -> bytes:
+        if rest is not None:
+            return frame(M.REFERENCE, index=index, q=rest, dq=[0.0] * 4, ddq=[0.0] * 4)
         tk = index * 1e-3
         q = [0.4 + 0.25 * math.sin(1.3 * tk + phase[i]) for i in range(4)]
         dq = [0.25 * 1.3 * math.cos(1.3 * tk + phase[i]) for i in range(4)]
@@ -112,6 +123,7 @@ def session(
     while stats.frames < n_frames:
         # ---- the tick at the period boundary: the rig moves, inputs change ----------------
         t_us += 1000
+        period += 1
         tk = t_us / 1e6
         q = [0.4 + 0.25 * math.sin(1.3 * tk + phase[i]) for i in range(4)]
         if rng.random() < 0.002:  # a joint flung beyond its hard limit (limit, overspeed)
@@ -152,21 +164,24 @@ def session(
             stats.stalls += 1
             continue
         out = b""
-        if run_index < 0 and rng.random() < 0.004:  # start an on-board law, prefilled
+        if run_at == period:  # the prefilled run starts
+            out += frame(M.RUN, run=1, report_every=rng.choice((1, 1, 5)), hold_periods=5)
+        if run_index < 0 and rng.random() < 0.004:  # an on-board law, prefilled, then its RUN
             law, unit, g = rng.choice(laws)
             gains = [x for x in g for _ in range(4)]
+            rest = q[:] if rng.random() < 0.7 else None  # at rest: RUN's first-sample check
+            limit = rng.choice((0.0, 0.3, 1.3, 2.0))  # 2.0: beyond torque_limit, refused
             out += recover() + frame(
-                M.LAW, law=law, time_unit=unit, boundary_layer=0.0, gains=gains
+                M.LAW,
+                law=law,
+                time_unit=unit,
+                boundary_layer=0.0,
+                residual_limit=limit,
+                gains=gains,
             )
             for k in range(30):
                 out += reference(k)
-            out += frame(
-                M.RUN,
-                run=1,
-                report_every=rng.choice((1, 1, 5)),
-                hold_periods=5,
-                ramp_periods=rng.randrange(5, 40),
-            )
+            run_at = period + rng.choice((5, 45, 45, 60))
             run_index = 30
         elif run_index >= 0:  # stream the law's reference, sometimes a residual, then stop
             for _ in range(rng.choices((0, 1, 2), (0.05, 0.9, 0.05))[0]):
@@ -176,7 +191,7 @@ def session(
             if rng.random() < 0.1:
                 out += frame(M.RESIDUAL, tau=[rng.gauss(0.0, 0.2) for _ in range(4)])
             if rng.random() < 0.003:
-                out += frame(M.RUN, run=0, report_every=1, hold_periods=0, ramp_periods=1)
+                out += frame(M.RUN, run=0, report_every=1, hold_periods=0)
                 run_index = -1
         n_cmd = rng.choices((0, 1, 2), (0.03, 0.92, 0.05))[0] if run_index < 0 else 0
         for _ in range(n_cmd):
@@ -200,7 +215,7 @@ def session(
         elif r < 0.045:
             out += recover()
         elif r < 0.05:
-            out += frame(rng.choice((M.ENABLE, M.DISABLE, M.ESTOP_CLEAR)))
+            out += enable() if rng.random() < 0.4 else frame(rng.choice((M.DISABLE, M.ESTOP_CLEAR)))
         if rng.random() < 0.02:
             junk = bytearray(rng.randbytes(rng.randrange(1, 40)))
             if rng.random() < 0.5:
@@ -224,9 +239,9 @@ def session(
     return events, stats
 
 
-def record(out: bytes, torque: Sequence[float], son: bool) -> bytes:
-    """One output record: u32 n, the n bytes sent, f32[4] torque, u8 servo-on."""
-    return struct.pack("<I", len(out)) + out + struct.pack("<4fB", *torque, int(son))
+def record(out: bytes, torque: Sequence[float], son: bool, brake: bool) -> bytes:
+    """One output record: u32 n, the n bytes sent, f32[4] torque, u8 servo-on, u8 brake."""
+    return struct.pack("<I", len(out)) + out + struct.pack("<4fBB", *torque, int(son), int(brake))
 
 
 def run(mcu: McuCore, events: Iterable[Event]) -> bytes:
@@ -239,15 +254,15 @@ def run(mcu: McuCore, events: Iterable[Event]) -> bytes:
             out = mcu.tick(ev.now_us, ev.timer, ev.inputs)
         else:
             out = mcu.plant_fault(ev.now_us)
-        parts.append(record(out, mcu.torque, mcu.servo_on))
+        parts.append(record(out, mcu.torque, mcu.servo_on, mcu.brake_released))
     return b"".join(parts)
 
 
 def event_file(config: McuConfig, events: Iterable[Event]) -> bytes:
     """The replay driver's input (firmware/boards/host/replay.c)."""
-    from delta4_env.app.emulation.mailbox import config_struct
+    from delta4_env.app.emulation.mailbox import config_struct, plant_struct
 
-    parts = [b"D4EV", bytes(config_struct(config))]
+    parts = [b"D4EV", bytes(config_struct(config)), bytes(plant_struct(config))]
     for ev in events:
         if ev.kind == "R":
             for k in range(0, max(1, len(ev.data)), 65535):
@@ -336,7 +351,7 @@ def _sent(records: bytes) -> Iterable[bytes]:
     while i < len(records):
         (n,) = struct.unpack_from("<I", records, i)
         yield records[i + 4 : i + 4 + n]
-        i += 4 + n + 17
+        i += 4 + n + 18
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import zlib
 from collections.abc import Iterator
 from typing import Any
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 SYNC = b"\xa5\x5a"
 HEADER = struct.Struct("<BBH")  # LEN, TYPE, SEQ (after the two SYNC bytes)
 CRC = struct.Struct("<I")
@@ -28,6 +28,7 @@ HEADER_SIZE = len(SYNC) + HEADER.size  # 6
 OVERHEAD = HEADER_SIZE + CRC.size  # 10
 MAX_PAYLOAD = 128
 N_JOINTS = 4
+PLANT_LABEL_MAX = 64  # bytes of HELLO_ACK's plant_label (UTF-8, NUL-padded)
 
 
 class MsgType(enum.IntEnum):
@@ -71,6 +72,7 @@ class Reply(enum.IntEnum):
     SCHEMA_MISMATCH = 6
     PERIOD_MISMATCH = 7
     ESTOP_ACTIVE = 8  # ESTOP_CLEAR while the e-stop button is still pressed
+    NOT_READY = 9  # the brake is still releasing, or a controlled stop is running: retry
     EVENT = 0xFF  # unsolicited STATE after an MCU-side event (fault, e-stop button)
 
 
@@ -94,7 +96,11 @@ class Fault(enum.IntFlag):
     BUFFER_UNDERRUN = 1 << 14  # the run's reference buffer ran dry: held, ramped to zero
     UNDERRUN_HOLD = 1 << 15  # live: the buffer is dry, the law holds the last reference / ramps
     RX_ERROR = 1 << 16  # live: at least one bad frame received since the previous STATE
-    REF_ERROR = 1 << 17  # live: a REFERENCE or RESIDUAL was refused since the previous REPORT
+    REF_ERROR = 1 << 17  # live: a REFERENCE or RESIDUAL was refused since the previous report
+    TRACKING = 1 << 18  # latched: a run's tracking error stayed beyond its bound
+    BRAKE_SLIP = 1 << 19  # latched: the joints moved while the brake alone was to hold them
+    RATE_LIMITED = 1 << 20  # live: the torque output was rate-limited (TORQUE or RESIDUAL)
+    RESIDUAL_STALE = 1 << 21  # live: no RESIDUAL for the timeout: the residual decays to zero
 
 
 DRIVE_ALARMS = Fault.DRIVE_ALARM_1 | Fault.DRIVE_ALARM_2 | Fault.DRIVE_ALARM_3 | Fault.DRIVE_ALARM_4
@@ -108,6 +114,8 @@ LATCHED_FAULTS = (
     | DRIVE_ALARMS
     | Fault.PLANT
     | Fault.BUFFER_UNDERRUN
+    | Fault.TRACKING
+    | Fault.BRAKE_SLIP
 )
 
 
@@ -119,6 +127,26 @@ class Law(enum.IntEnum):
     SPID = 2
     SMC = 3
     SSMC = 4
+
+
+class Mode(enum.IntEnum):
+    """``mode`` of STATE and REPORT: what produces the torque output (docs/protocol.md 8)."""
+
+    OFF = 0  # servo off, zero torque
+    HOLD = 1  # the MCU holds a pose under power (after ENABLE, after RUN 0, a powered hold)
+    TORQUE = 2  # the host's TORQUE frames
+    RUN = 3  # the on-board law (section 16)
+    STOP = 4  # the controlled stop: decelerate, hold, engage the brake, release the torque
+
+
+class Brake(enum.IntEnum):
+    """``brake`` of STATE and REPORT: the holding brake as the MCU commands and times it."""
+
+    NONE = 0  # the drives have no brake (announced in HELLO_ACK)
+    ENGAGED = 1
+    RELEASING = 2  # release commanded, its release time not yet over
+    RELEASED = 3
+    ENGAGING = 4  # engage commanded, its engage time not yet over
 
 
 class EstopReason(enum.IntEnum):
@@ -143,12 +171,17 @@ def describe_faults(flags: int) -> str:
 @dataclasses.dataclass(frozen=True)
 class Field:
     name: str
-    code: str  # struct code of one element: B H I i f
+    code: str  # struct code of one element: B H I i f, or s (bytes, NUL-padded)
     count: int = 1
 
     @property
     def fmt(self) -> str:
         return f"{self.count}{self.code}" if self.count > 1 else self.code
+
+    @property
+    def items(self) -> int:
+        """Values this field packs to (a byte string is one)."""
+        return 1 if self.code == "s" else self.count
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +206,7 @@ LAYOUT: dict[MsgType, MessageSpec] = {
             MsgType.HELLO,
             (F("version", "H"), F("schema_hash", "I"), F("control_period_us", "I")),
         ),
-        MessageSpec(MsgType.ENABLE, ()),
+        MessageSpec(MsgType.ENABLE, (F("gravity", "f", N_JOINTS),)),
         MessageSpec(MsgType.DISABLE, ()),
         MessageSpec(MsgType.TORQUE, (F("tau", "f", N_JOINTS),)),
         MessageSpec(MsgType.HEARTBEAT, ()),
@@ -185,6 +218,7 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("law", "B"),
                 F("time_unit", "f"),
                 F("boundary_layer", "f"),
+                F("residual_limit", "f"),
                 F("gains", "f", 4 * N_JOINTS),
             ),
         ),
@@ -204,7 +238,6 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("run", "B"),
                 F("report_every", "H"),
                 F("hold_periods", "H"),
-                F("ramp_periods", "H"),
             ),
         ),
         MessageSpec(
@@ -222,6 +255,13 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("torque_limit", "f"),
                 F("fault_flags", "I"),
                 F("mcu_time_us", "I"),
+                F("hold_timeout_periods", "H"),
+                F("brake", "B"),
+                F("brake_release_ms", "H"),
+                F("brake_engage_ms", "H"),
+                F("simulated", "B"),
+                F("plant_hash", "I"),
+                F("plant_label", "s", PLANT_LABEL_MAX),
             ),
         ),
         MessageSpec(
@@ -236,6 +276,8 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("counts", "i", N_JOINTS),
                 F("dq", "f", N_JOINTS),
                 F("tau_applied", "f", N_JOINTS),
+                F("mode", "B"),
+                F("brake", "B"),
             ),
         ),
         MessageSpec(
@@ -249,6 +291,9 @@ LAYOUT: dict[MsgType, MessageSpec] = {
                 F("counts", "i", N_JOINTS),
                 F("dq", "f", N_JOINTS),
                 F("tau_applied", "f", N_JOINTS),
+                F("mode", "B"),
+                F("brake", "B"),
+                F("ref_rejected", "H"),
             ),
         ),
     )
@@ -269,6 +314,8 @@ def schema_text() -> str:
     lines.append("states " + " ".join(f"{s.name}={int(s)}" for s in McuState))
     lines.append("replies " + " ".join(f"{r.name}={int(r)}" for r in Reply))
     lines.append("laws " + " ".join(f"{law.name}={int(law)}" for law in Law))
+    lines.append("modes " + " ".join(f"{m.name}={int(m)}" for m in Mode))
+    lines.append("brakes " + " ".join(f"{b.name}={int(b)}" for b in Brake))
     bits = " ".join(f"{f.name}={int(f).bit_length() - 1}" for f in Fault if f.name)
     lines.append("faults " + bits)
     return "\n".join(lines) + "\n"
@@ -322,7 +369,9 @@ def pack_payload(type_: MsgType, **values: Any) -> bytes:
     flat: list[Any] = []
     for f in spec.fields:
         v = values[f.name]
-        if f.count > 1:
+        if f.code == "s":
+            flat.append(bytes(v))
+        elif f.count > 1:
             if len(v) != f.count:
                 raise ValueError(f"{type_.name}.{f.name} needs {f.count} values, got {len(v)}")
             flat.extend(v)
@@ -347,11 +396,11 @@ def decode(type_: int, seq: int, payload: bytes) -> Message:
     out: dict[str, Any] = {}
     i = 0
     for f in spec.fields:
-        if f.count > 1:
+        if f.items > 1:
             out[f.name] = tuple(flat[i : i + f.count])
         else:
             out[f.name] = flat[i]
-        i += f.count
+        i += f.items
     return Message(t, seq, out)
 
 

@@ -23,6 +23,7 @@ const uint32_t d4_mb_layout[8] = {
 };
 
 const d4_config_t *board_config(void) { return &d4_mailbox.config; }
+const d4_plant_t *board_plant(void) { return &d4_mailbox.plant; }
 uint32_t board_time_us(void) { return d4_mailbox.now_us; }
 
 uint32_t board_serial_read(uint8_t *buf, uint32_t max) {
@@ -49,6 +50,7 @@ void board_read_encoders(int32_t timer[4]) { memcpy(timer, d4_mailbox.timer, siz
 uint32_t board_read_inputs(void) { return d4_mailbox.inputs; }
 void board_set_torque(const float tau[4]) { memcpy(d4_mailbox.torque, tau, sizeof d4_mailbox.torque); }
 void board_set_servo_on(uint32_t mask) { d4_mailbox.servo_on = mask; }
+void board_set_brake(uint32_t released) { d4_mailbox.brake_released = released; }
 void board_critical_enter(void) {}
 void board_critical_exit(void) {}
 
@@ -70,6 +72,9 @@ static void status(void) {
     s->tx_seq = c->tx_seq;
     s->seq_floor = c->seq_floor;
     s->recovery = c->recovery;
+    s->mode = c->mode;
+    s->brake = c->brake;
+    s->stops = c->stops;
 }
 
 int d4_mb_init(void) {
@@ -99,5 +104,6 @@ void d4_mb_plant_fault(void) {
     d4_core_tx_clear(c);
     board_set_torque(c->torque);
     board_set_servo_on(0u);
+    board_set_brake((uint32_t)d4_core_brake_released(c));
     status();
 }

@@ -19,13 +19,15 @@ typedef struct {
     uint32_t state, faults, flags, session_open;
     uint32_t frames_rx, rx_bad_frames, torque_commands, watchdog_trips;
     uint32_t watchdog_latency_us, events, tx_overflows, estop_reason;
-    uint32_t tx_seq, seq_floor, recovery, reserved;
+    uint32_t tx_seq, seq_floor, recovery, mode;
+    uint32_t brake, stops, reserved[2];
 } d4_mb_status_t;
 
 typedef struct {
     uint32_t magic;
     uint32_t size;         /* sizeof(d4_mailbox_t) */
     d4_config_t config;    /* written by the host before d4_mb_init */
+    d4_plant_t plant;      /* likewise: the simulated plant's report */
     /* inputs, host -> firmware */
     uint32_t now_us;
     int32_t timer[4];
@@ -36,6 +38,7 @@ typedef struct {
     /* outputs, firmware -> host */
     float torque[4];
     uint32_t servo_on;
+    uint32_t brake_released;
     uint32_t tx_len;
     uint32_t tx_dropped;
     d4_mb_status_t status;

@@ -6,9 +6,9 @@
  *
  *   d4fw-replay EVENTS OUTPUT
  *
- * EVENTS: "D4EV", d4_config_t, then records: 'R' u32 now, u16 n, n bytes (received);
+ * EVENTS: "D4EV", d4_config_t, d4_plant_t, then records: 'R' u32 now, u16 n, n bytes (received);
  *         'T' u32 now, i32[4] timer, u32 inputs (tick); 'P' u32 now (plant fault).
- * OUTPUT: per record: u32 n, the n bytes sent, f32[4] torque, u8 servo-on.
+ * OUTPUT: per record: u32 n, the n bytes sent, f32[4] torque, u8 servo-on, u8 brake released.
  * Exit 0 on success, 2 on a malformed file, 3 when the configuration is refused.
  */
 #include <stdio.h>
@@ -37,8 +37,9 @@ static void emit(FILE *out) {
     fwrite(&n_sent, 4, 1, out);
     fwrite(sent, 1, n_sent, out);
     fwrite(core.torque, 4, 4, out);
-    uint8_t son = core.state == D4_STATE_ENABLED;
+    uint8_t son = (uint8_t)d4_core_servo_on(&core), brake = (uint8_t)d4_core_brake_released(&core);
     fwrite(&son, 1, 1, out);
+    fwrite(&brake, 1, 1, out);
     n_sent = 0;
 }
 
@@ -51,8 +52,11 @@ int main(int argc, char **argv) {
     if (!in || !out) return 2;
     char magic[4];
     d4_config_t cfg;
-    if (!get(in, magic, 4) || memcmp(magic, "D4EV", 4) != 0 || !get(in, &cfg, sizeof cfg)) return 2;
-    if (d4_core_init(&core, &cfg) != 0) return 3;
+    d4_plant_t plant;
+    if (!get(in, magic, 4) || memcmp(magic, "D4EV", 4) != 0 || !get(in, &cfg, sizeof cfg) ||
+        !get(in, &plant, sizeof plant))
+        return 2;
+    if (d4_core_init(&core, &cfg, &plant) != 0) return 3;
     int kind;
     while ((kind = fgetc(in)) != EOF) {
         uint32_t now;

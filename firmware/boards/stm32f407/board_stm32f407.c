@@ -13,6 +13,9 @@
  *     PA7 MOSI, AF5; PA4 SYNC), LDAC tied low, BIN/2sCOMP wired for two's complement.
  *   servo-on outputs SON1..4: PE0..PE3, push-pull, active high; the board must pull them down
  *     so that the drives are off while the MCU is in reset (the external DAC keeps its output).
+ *   brake: PE9, push-pull, active high = coil energised (released); pulled down on the board so
+ *     that the brakes engage while the MCU is in reset. It drives the brake relay in series with
+ *     the drives' MBR contacts and the e-stop chain (docs/hardware-bringup.md, step 9).
  *   drive alarms ALM1..4: PE4..PE7 with pull-ups, high = alarm (a broken wire reads as alarm).
  *   e-stop: PE8, normally-closed contact to ground with pull-up, high = pressed or broken.
  *   host link: USART1 (PA9 TX, PA10 RX, AF7) at 2 Mbaud 8N1; RX by DMA2 stream 2 channel 4 into
@@ -79,6 +82,8 @@ static void gpio_init(void) {
         GPIO_BSRR(GPIOE_BASE) = 1u << (16 + i); /* SON low before the pin drives */
         pin_out(GPIOE_BASE, i);
     }
+    GPIO_BSRR(GPIOE_BASE) = 1u << (16 + 9); /* brake engaged before the pin drives */
+    pin_out(GPIOE_BASE, 9);
     for (unsigned i = 4; i < 9; i++) pin_in_pullup(GPIOE_BASE, i);
 }
 
@@ -149,6 +154,10 @@ uint32_t board_read_inputs(void) {
 void board_set_servo_on(uint32_t mask) {
     uint32_t set = mask & 0xFu, reset = ~mask & 0xFu;
     GPIO_BSRR(GPIOE_BASE) = set | (reset << 16);
+}
+
+void board_set_brake(uint32_t released) {
+    GPIO_BSRR(GPIOE_BASE) = released ? 1u << 9 : 1u << (16 + 9);
 }
 
 /* ---- the external quad DAC (AD5754R) ------------------------------------------------------ */
@@ -248,6 +257,9 @@ void board_critical_enter(void) { NVIC_ICER(IRQ_TIM6_DAC / 32) = 1u << (IRQ_TIM6
 void board_critical_exit(void) { NVIC_ISER(IRQ_TIM6_DAC / 32) = 1u << (IRQ_TIM6_DAC % 32); }
 
 const d4_config_t *board_config(void) { return &rig_config; }
+
+static const d4_plant_t rig_plant = {0u, 0u, "real rig"};
+const d4_plant_t *board_plant(void) { return &rig_plant; }
 
 void TIM6_DAC_IRQHandler(void) {
     TIM_SR(TIM6_BASE) = 0u;
