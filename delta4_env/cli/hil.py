@@ -18,6 +18,7 @@ import threading
 from typing import Any, NoReturn
 
 from delta4_env import description as description_mod
+from delta4_env.app.emulation.brake import BRAKES
 from delta4_env.app.emulation.mcu_select import MCU_KINDS
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.description import RobotDescription
@@ -198,6 +199,18 @@ def add_parser(subparsers: Any) -> None:
         help="spin instead of sleeping between frames (MCU-like latency, one core busy)",
     )
     p.add_argument(
+        "--brake",
+        default="real",
+        choices=BRAKES,
+        help="the joints' holding brakes: real (1.3 N*m, 30 ms release, 20 ms engage; the "
+        "default) or none (a motor without the B option)",
+    )
+    p.add_argument(
+        "--log",
+        metavar="FILE.csv",
+        help="write one row per tick: time, state, mode, brake, joints (rad), torques (N*m)",
+    )
+    p.add_argument(
         "--count-instructions",
         action="store_true",
         help="--mcu thumb: count the Thumb instructions of every tick (worst one at exit)",
@@ -236,6 +249,8 @@ def run(args: argparse.Namespace) -> int:
             busy_poll=args.busy_poll,
             mcu=args.mcu,
             count_instructions=args.count_instructions,
+            brake=args.brake,
+            log=args.log,
         )
     except BaseException:
         backend.close()

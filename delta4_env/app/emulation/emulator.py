@@ -6,11 +6,13 @@ Python reference, the C core, or its Cortex-M4 build under Unicorn: :mod:`.mcu_s
 answers every frame and runs its 1 kHz tick on the emulator's monotonic clock.
 
 Physics is *tick-clocked*, as on the rig (docs/protocol.md section 7): at every tick the plant
-is advanced one period under the torque the MCU outputs (the last fresh command, held), then the
-encoders are sampled and the MCU's tick runs (watchdog, limits, e-stop, drive alarms). While
-the servo-on lines are off the robot is held by its brakes (the plant does not move, its
-velocity is zero), so a disabled or faulted rig stays where it stopped. A late emulator catches
-up at most ten periods at once. Frames never step the plant.
+is advanced one period under the torque the MCU outputs (the last fresh command, held) plus the
+torque of the holding brakes (:mod:`.brake`, ``brake="real"`` or ``"none"``, commanded by the
+MCU's brake output: no implicit brake at servo-off), then the encoders are sampled and the
+MCU's tick runs (watchdog, limits, e-stop, drive alarms). Until the first servo-on the arms
+rest on their support at ``q0`` (the operator's, before commissioning); from then on gravity
+acts whatever the MCU does. A late emulator catches up at most ten periods at once. Frames
+never step the plant. ``log=PATH`` writes one CSV row per tick (:mod:`.tick_log`).
 """
 
 from __future__ import annotations
@@ -23,13 +25,16 @@ import select
 import threading
 import time
 import tty
+import zlib
 
 import numpy as np
 
 from delta4_env import kinematics
+from delta4_env.app.emulation.brake import BrakeModel, BrakeSpec, brake_spec
 from delta4_env.app.emulation.faults import FaultConfig, FaultInjector, FaultStats
 from delta4_env.app.emulation.mcu import IN_ALARM_1, IN_ENCODER_ERROR, IN_ESTOP, McuConfig, McuCore
 from delta4_env.app.emulation.mcu_select import make_mcu
+from delta4_env.app.emulation.tick_log import TickLog
 from delta4_env.backends.base import Backend
 from delta4_env.backends.serial.protocol import McuState
 from delta4_env.description import RobotDescription
@@ -75,11 +80,17 @@ class Emulator:
         busy_poll: bool = False,
         mcu: str | McuCore = "python",
         count_instructions: bool = False,
+        brake: str | BrakeSpec | None = "real",
+        log: str | None = None,
+        plant_report: tuple[str, int] | None = None,
     ) -> None:
         self.backend = backend
         self.description = description
-        self.config = config or McuConfig.from_description(
-            description, backend.control_dt, watchdog_periods
+        spec = brake_spec(brake) if isinstance(brake, str) else brake
+        label, phash = plant_report or placeholder_plant_report(backend, description)
+        base = config or McuConfig.from_description(description, backend.control_dt, watchdog_periods)
+        self.config = dataclasses.replace(  # the board reports the plant and its brake
+            base, brake=spec is not None, simulated=True, plant_label=label, plant_hash=phash
         )
         self.dt = self.config.control_dt
         self._period_us = self.config.period_us
@@ -101,7 +112,9 @@ class Emulator:
         backend.step(np.zeros(4))
         backend.reset(q, np.zeros(4), pose)
         self._pose = pose
-        self._braked = True
+        self._supported = True  # the arms rest on their support until the first servo-on
+        self.brake = BrakeModel(spec, self.dt, q)
+        self._log = TickLog(log) if log else None
         self.inputs = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR/LF translation, before anyone opens it
@@ -192,20 +205,30 @@ class Emulator:
         encoder sample, the MCU's tick."""
         mcu = self.mcu
         if mcu.servo_on:
+            self._supported = False
+        if not self._supported:
             try:
-                if self._braked:  # the brake held the robot still until now
-                    q, _ = self.backend.joint_state()
-                    pose, _ = kinematics.forward(self.description, q, self._pose)
-                    self.backend.reset(q, np.zeros(4), pose)
-                    self._braked = False
-                self.backend.step(np.asarray(mcu.torque, dtype=float))
+                q, dq = self.backend.joint_state()
+                coil = bool(getattr(mcu, "brake_released", mcu.servo_on))
+                tau = np.asarray(mcu.torque, dtype=float) if mcu.servo_on else np.zeros(4)
+                self.backend.step(tau + self.brake.torque(coil, q, dq))
                 self._plant_steps += 1
             except Exception:  # a diverged plant is a rig fault, not an emulator crash
                 self._send(mcu.plant_fault(now_us))
-        else:
-            self._braked = True
         q, _ = self.backend.joint_state()
         self._send(mcu.tick(now_us, self.config.timer_counts(q), self.inputs))
+        if self._log is not None:
+            st = mcu.status()
+            self._log.row(
+                now_us * 1e-6,
+                st.state,
+                st.mode,
+                st.brake,
+                st.brake_released,
+                self.brake.gripping,
+                q,
+                mcu.torque,
+            )
         self._ticks += 1
         if self._last_tick_us is not None:
             late = ((now_us - self._last_tick_us) & 0xFFFFFFFF) - self._period_us
@@ -279,10 +302,12 @@ class Emulator:
     kill = stop  # the MCU vanishes: same effect on the host as pulling the USB cable
 
     def close(self) -> None:
-        """Stop, then close the MCU and the backend."""
+        """Stop, then close the MCU, the backend and the log."""
         self.stop()
         self.mcu.close()
         self.backend.close()
+        if self._log is not None:
+            self._log.close()
 
     def _close_fds(self) -> None:
         with self._lock:
@@ -362,6 +387,14 @@ class Emulator:
                 ticks_late_max_s=self._late_max_us * 1e-6,
                 link=dataclasses.replace(self.injector.stats),
             )
+
+
+def placeholder_plant_report(backend: Backend, description: RobotDescription) -> tuple[str, int]:
+    """(label, hash) of the simulated plant for HELLO_ACK until the plant module's
+    ``plant_report`` (issue 20) replaces it: the backend's class and the description's name,
+    the CRC-32 of the description."""
+    label = f"{type(backend).__name__} {description.name}".encode()[:64].decode("utf-8", "ignore")
+    return label, zlib.crc32(repr(description).encode()) & 0xFFFFFFFF
 
 
 def _split(data: bytes) -> list[bytes]:

@@ -104,6 +104,16 @@ def session(
     run_at = -1  # period at which the prefilled run is started (the brake released by then)
     period = 0
     rest: list[float] | None = None  # a reference holding this pose (None: a moving one)
+    # v4's stops take ~0.1 s and the brake ~0.04 s: after a disruption the host waits, then
+    # recovers, then waits for the brake (an open-loop script of a patient host)
+    recover_at = -1
+    torque_from = 0
+
+    def disrupted(now: int) -> None:
+        nonlocal recover_at, torque_from, run_index, run_at
+        recover_at = now + rng.choice((3, 60, 130, 130))
+        torque_from = recover_at + rng.choice((5, 50, 50))
+        run_index = run_at = -1
     laws = [
         (1, 1.0, (40.0, 0.5, 0.2, 0.0)),
         (2, 1.0, (40.0, 0.5, 0.2, 2.0)),
@@ -134,17 +144,20 @@ def session(
                 inputs &= ~bit
                 del hold[bit]
         r = rng.random()
-        if r < 0.002:
+        if r < 0.0005:
             inputs |= IN_ESTOP
             hold[IN_ESTOP] = rng.randrange(3, 40)
             stats.estops += 1
-        elif r < 0.004:
+            disrupted(period)
+        elif r < 0.001:
             bit = IN_ALARM_1 << rng.randrange(4)
             inputs |= bit
             hold[bit] = rng.randrange(2, 20)
-        elif r < 0.005:
+            disrupted(period)
+        elif r < 0.0013:
             inputs |= IN_ENCODER_ERROR
             hold[IN_ENCODER_ERROR] = rng.randrange(1, 5)
+            disrupted(period)
         events.append(Event("T", t_us, timer=tuple(config.timer_counts(q)), inputs=inputs))
         stats.ticks += 1
         if rng.random() < 0.0005:
@@ -156,22 +169,25 @@ def session(
         if stall > 0:
             stall -= 1
             if stall == 0:
-                events.append(Event("R", t_us + 30, recover()))
+                disrupted(period)
             continue
         r = rng.random()
-        if r < 0.005:  # the host stalls: the watchdog trips, then the host recovers
-            stall = rng.randrange(3, 30)
+        if r < 0.002:  # the host stalls: the watchdog trips, then the host recovers
+            stall = rng.randrange(3, 300)
             stats.stalls += 1
             continue
         out = b""
+        if period == recover_at:
+            out += recover()
+        quiet = period < torque_from
         if run_at == period:  # the prefilled run starts
             out += frame(M.RUN, run=1, report_every=rng.choice((1, 1, 5)), hold_periods=5)
-        if run_index < 0 and rng.random() < 0.004:  # an on-board law, prefilled, then its RUN
+        if run_index < 0 and not quiet and rng.random() < 0.004:  # a law, prefilled, its RUN
             law, unit, g = rng.choice(laws)
             gains = [x for x in g for _ in range(4)]
             rest = q[:] if rng.random() < 0.7 else None  # at rest: RUN's first-sample check
             limit = rng.choice((0.0, 0.3, 1.3, 2.0))  # 2.0: beyond torque_limit, refused
-            out += recover() + frame(
+            out += frame(
                 M.LAW,
                 law=law,
                 time_unit=unit,
@@ -181,7 +197,7 @@ def session(
             )
             for k in range(30):
                 out += reference(k)
-            run_at = period + rng.choice((5, 45, 45, 60))
+            run_at = period + rng.choice((1, 1, 2, 45))
             run_index = 30
         elif run_index >= 0:  # stream the law's reference, sometimes a residual, then stop
             for _ in range(rng.choices((0, 1, 2), (0.05, 0.9, 0.05))[0]):
@@ -194,6 +210,8 @@ def session(
                 out += frame(M.RUN, run=0, report_every=1, hold_periods=0)
                 run_index = -1
         n_cmd = rng.choices((0, 1, 2), (0.03, 0.92, 0.05))[0] if run_index < 0 else 0
+        if quiet:
+            n_cmd = 1 if rng.random() < 0.02 else 0  # early: NOT_READY or refused
         for _ in range(n_cmd):
             tau = [rng.gauss(0.0, 0.4) for _ in range(4)]
             if rng.random() < 0.05:
@@ -205,17 +223,21 @@ def session(
                 piece = proto.encode(M.TORQUE, (seq - rng.randrange(1, 2000)) & 0xFFFF, tau=tau)
             out += spoil(piece) if rng.random() < 0.02 else piece
         r = rng.random()
-        if r < 0.03:
+        if r < 0.03 or (quiet and r < 0.3):
             out += frame(M.HEARTBEAT)
-        elif r < 0.033:
+        elif r < 0.0308:
             out += frame(M.ESTOP, reason=rng.randrange(256))
             stats.estops += 1
-        elif r < 0.036:
-            out += hello(good=rng.random() < 0.8) + recover()
-        elif r < 0.045:
+            disrupted(period)
+        elif r < 0.0316:
+            out += hello(good=rng.random() < 0.8)
+            disrupted(period)
+        elif r < 0.0325:
             out += recover()
-        elif r < 0.05:
+            disrupted(period)
+        elif r < 0.034:
             out += enable() if rng.random() < 0.4 else frame(rng.choice((M.DISABLE, M.ESTOP_CLEAR)))
+            disrupted(period)
         if rng.random() < 0.02:
             junk = bytearray(rng.randbytes(rng.randrange(1, 40)))
             if rng.random() < 0.5:
