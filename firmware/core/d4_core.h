@@ -47,6 +47,7 @@ typedef struct {
     uint32_t stop_timeout_periods; /* the brake engages after this long whatever the speed */
     uint32_t engage_hold_periods;  /* torque kept after the engage command */
     uint32_t release_periods;      /* the torque ramps to zero over this many periods */
+    uint32_t watch_periods;        /* then zero torque, drives on: the slip check goes on */
     uint32_t residual_timeout_periods; /* no RESIDUAL for this long: it decays to zero */
     uint32_t track_periods;        /* tracking error beyond track_limit this long: stop */
     uint32_t transfer_periods;     /* RUN's bumpless transfer */
@@ -136,6 +137,7 @@ typedef struct {
     float res_limit;        /* the LAW's residual_limit */
     float offset[4];        /* RUN's bumpless transfer */
     d4_ref_t last;          /* the sample in use (held while the buffer is dry) */
+    d4_ref_t latest;        /* the latest sample accepted (the consistency check's base) */
     d4_ref_t ref[D4_REF_DEPTH];
     /* counters */
     uint32_t rx_bad_frames;

@@ -16,6 +16,7 @@ void d4_clear_buffer(d4_core_t *c) {
     c->run_tick = 0;
     c->have_ref = 0;
     c->last.index = D4_REF_EMPTY;
+    c->latest.index = D4_REF_EMPTY;
 }
 
 static void clear_residual(d4_core_t *c) {
@@ -71,13 +72,24 @@ static const d4_ref_t *sample(const d4_core_t *c, uint32_t index) {
 
 static int sample_ok(const d4_core_t *c, const d4_ref_t *s) {
     const d4_config_t *cfg = &c->cfg;
+    const float k = 0.5f / cfg->stop_decel; /* the controlled stop's distance: dq |dq| / 2a */
     for (unsigned i = 0; i < 4; i++) {
-        if (!(s->q[i] >= cfg->ref_lower && s->q[i] <= cfg->ref_upper)) return 0;
         if (d4_absf(s->dq[i]) > cfg->ref_velocity || d4_absf(s->ddq[i]) > cfg->ref_accel) return 0;
+        const float end = s->q[i] + s->dq[i] * d4_absf(s->dq[i]) * k; /* where a stop ends */
+        if (!(s->q[i] >= cfg->ref_lower && s->q[i] <= cfg->ref_upper && end >= cfg->ref_lower &&
+              end <= cfg->ref_upper))
+            return 0;
     }
-    const d4_ref_t *p = s->index > 0u ? sample(c, s->index - 1u) : 0;
+    const d4_ref_t *p;
+    uint32_t gap = 1u;
+    if (c->latest.index != D4_REF_EMPTY && c->latest.index < s->index) { /* across refusals */
+        p = &c->latest;
+        gap = s->index - c->latest.index;
+    } else {
+        p = s->index > 0u ? sample(c, s->index - 1u) : 0;
+    }
     if (p) {
-        const float h = 0.5f * cfg->dt;
+        const float h = 0.5f * cfg->dt * (float)gap;
         for (unsigned i = 0; i < 4; i++) {
             float d = (s->q[i] - p->q[i]) - (s->dq[i] + p->dq[i]) * h;
             if (d4_absf(d) > cfg->ref_step) return 0;
@@ -102,6 +114,7 @@ void d4_on_reference(d4_core_t *c, const d4_frame_t *f) {
         return;
     }
     c->ref[s.index % D4_REF_DEPTH] = s;
+    if (c->latest.index == D4_REF_EMPTY || c->latest.index < s.index) c->latest = s;
     if (s.index + 1u > c->ref_end) c->ref_end = s.index + 1u;
 }
 

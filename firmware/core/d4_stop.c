@@ -13,6 +13,7 @@
 #define PHASE_DECEL 0u
 #define PHASE_ENGAGE 1u
 #define PHASE_RELEASE 2u
+#define PHASE_WATCH 3u
 
 void d4_stop_init(d4_core_t *c) {
     c->mode = D4_MODE_OFF;
@@ -141,8 +142,9 @@ void d4_stop_tick(d4_core_t *c) {
             c->phase = PHASE_RELEASE;
             c->phase_ticks = 0;
             for (unsigned i = 0; i < D4_N_JOINTS; i++) c->released_tau[i] = c->torque[i];
+            d4_joint_q(c, c->target); /* where the brake grips: the slip check's base */
         }
-    } else { /* the torque ramps to zero: the brake alone must hold */
+    } else { /* release, watch: the brake alone must hold, the drives still on */
         float q[4];
         d4_joint_q(c, q);
         for (unsigned i = 0; i < D4_N_JOINTS; i++) {
@@ -153,8 +155,13 @@ void d4_stop_tick(d4_core_t *c) {
                 return;
             }
         }
+        if (c->phase == PHASE_WATCH) {
+            if (c->phase_ticks >= cfg->watch_periods) c->mode = D4_MODE_OFF; /* the brake holds */
+            return;
+        }
         if (c->phase_ticks >= cfg->release_periods) {
-            c->mode = D4_MODE_OFF;
+            c->phase = PHASE_WATCH;
+            c->phase_ticks = 0;
             for (unsigned i = 0; i < D4_N_JOINTS; i++) c->torque[i] = 0.0f;
             return;
         }

@@ -88,7 +88,9 @@ class Emulator:
         self.description = description
         spec = brake_spec(brake) if isinstance(brake, str) else brake
         label, phash = plant_report or placeholder_plant_report(backend, description)
-        base = config or McuConfig.from_description(description, backend.control_dt, watchdog_periods)
+        base = config or McuConfig.from_description(
+            description, backend.control_dt, watchdog_periods
+        )
         self.config = dataclasses.replace(  # the board reports the plant and its brake
             base, brake=spec is not None, simulated=True, plant_label=label, plant_hash=phash
         )
@@ -112,7 +114,7 @@ class Emulator:
         backend.step(np.zeros(4))
         backend.reset(q, np.zeros(4), pose)
         self._pose = pose
-        self._supported = True  # the arms rest on their support until the first servo-on
+        self._supported = spec is None  # no brake: on their support until the first servo-on
         self.brake = BrakeModel(spec, self.dt, q)
         self._log = TickLog(log) if log else None
         self.inputs = 0

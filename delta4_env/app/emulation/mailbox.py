@@ -33,7 +33,8 @@ I4 = ctypes.c_int32 * 4
 CONFIG_PERIODS = (
     *("brake", "brake_delay_periods", "brake_release_periods", "brake_engage_periods"),
     *("hold_timeout_periods", "still_periods", "stop_timeout_periods", "engage_hold_periods"),
-    *("release_periods", "residual_timeout_periods", "track_periods", "transfer_periods"),
+    *("release_periods", "watch_periods", "residual_timeout_periods", "track_periods"),
+    "transfer_periods",
 )
 CONFIG_FLOATS = (
     *("hold_kp", "hold_kd", "hold_ki", "hold_integral_limit", "gravity_limit", "stop_decel"),

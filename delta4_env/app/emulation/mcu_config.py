@@ -67,6 +67,7 @@ class McuConfig:
     stop_timeout_periods: int = 300  # the brake engages after this long whatever the speed
     engage_hold_periods: int = 50  # torque kept after the engage command (2.5 x engage)
     release_periods: int = 20  # the torque ramps to zero over this many periods
+    watch_periods: int = 100  # then zero torque under power: the slip check goes on
     slip_limit: float = math.radians(0.2)  # rad: motion while releasing = the brake slips
     # commands checked against the physics
     torque_step: float = 0.5  # N*m per period: TORQUE's rate bound
@@ -117,6 +118,7 @@ class McuConfig:
             "stop_timeout_periods",
             "engage_hold_periods",
             "release_periods",
+            "watch_periods",
             "residual_timeout_periods",
             "track_periods",
             "transfer_periods",

@@ -43,6 +43,7 @@ class McuRun:
         self.run_tick = 0
         self._have_ref = False
         self._last = None
+        self._latest: tuple | None = None  # the latest sample accepted
 
     def law_bounds(self) -> LawBounds:
         cfg = self.config
@@ -107,12 +108,20 @@ class McuRun:
         cfg = self.config
         lo, hi = F32(max(cfg.ref_lower, -3.4e38)), F32(min(cfg.ref_upper, 3.4e38))
         vmax, amax = F32(min(cfg.ref_velocity, 3.4e38)), F32(cfg.ref_accel)
+        k = F32(0.5) / F32(cfg.stop_decel)  # the controlled stop's distance: dq |dq| / 2a
         for i in range(N_JOINTS):
-            if not (lo <= v[i] <= hi) or abs(v[4 + i]) > vmax or abs(v[8 + i]) > amax:
+            if abs(v[4 + i]) > vmax or abs(v[8 + i]) > amax:
                 return False
-        prev = self._sample(index - 1) if index > 0 else None
+            end = v[i] + v[4 + i] * abs(v[4 + i]) * k  # where a stop from this sample ends
+            if not (lo <= v[i] <= hi and lo <= end <= hi):
+                return False
+        latest = self._latest
+        if latest is not None and latest[0] < index:  # across refused or lost samples too
+            prev, gap = latest, index - latest[0]
+        else:
+            prev, gap = (self._sample(index - 1) if index > 0 else None), 1
         if prev is not None:
-            h = F32(0.5) * self._dt32
+            h = F32(0.5) * self._dt32 * F32(gap)
             tol = F32(cfg.ref_step)
             for i in range(N_JOINTS):
                 d = (v[i] - prev[1][i]) - (v[4 + i] + prev[2][i]) * h
@@ -136,6 +145,8 @@ class McuRun:
             self.ref_rejected += 1
             return
         self._ref[index % REF_DEPTH] = (index, v[0:4], v[4:8], v[8:12])
+        if self._latest is None or self._latest[0] < index:
+            self._latest = self._ref[index % REF_DEPTH]
         if index + 1 > self._ref_end:
             self._ref_end = index + 1
 
@@ -241,9 +252,7 @@ class McuRun:
             if tick == 0:  # bumpless transfer: the offset from the torque before the run
                 self._offset[i] = self._offset[i] - t
             if tick < cfg.transfer_periods:
-                t = t + self._offset[i] * (
-                    F32(1.0) - F32(tick) / F32(cfg.transfer_periods)
-                )
+                t = t + self._offset[i] * (F32(1.0) - F32(tick) / F32(cfg.transfer_periods))
             if t > lim:
                 t, clamped = lim, True
             elif t < -lim:

@@ -20,7 +20,7 @@ from typing import Any
 from delta4_env.app.emulation.mcu_config import F32, McuConfig
 from delta4_env.backends.serial.protocol import N_JOINTS, Brake, Fault, Mode
 
-PHASE_DECEL, PHASE_ENGAGE, PHASE_RELEASE = 0, 1, 2
+PHASE_DECEL, PHASE_ENGAGE, PHASE_RELEASE, PHASE_WATCH = 0, 1, 2, 3
 ZERO = F32(0.0)
 
 
@@ -173,15 +173,20 @@ class McuStop:
             if self._phase_ticks >= cfg.engage_hold_periods:
                 self._phase, self._phase_ticks = PHASE_RELEASE, 0
                 self._released_tau = list(self._torque)
-        else:  # PHASE_RELEASE: the torque ramps to zero, the brake alone must hold
+                self._target = self._q32()  # where the brake grips: the slip check's base
+        else:  # PHASE_RELEASE, PHASE_WATCH: the brake alone must hold, the drives still on
             q = self._q32()
             if any(abs(q[i] - self._target[i]) > self._slip for i in range(N_JOINTS)):
                 self.faults |= int(Fault.BRAKE_SLIP)  # type: ignore[attr-defined]
                 self.mode = Mode.HOLD  # the brake does not hold: back under power, latched
                 self._hold_law()
                 return
+            if self._phase == PHASE_WATCH:
+                if self._phase_ticks >= cfg.watch_periods:
+                    self.mode = Mode.OFF  # servo off: the brake holds
+                return
             if self._phase_ticks >= cfg.release_periods:
-                self.mode = Mode.OFF
+                self._phase, self._phase_ticks = PHASE_WATCH, 0
                 self._torque = [ZERO] * N_JOINTS
                 return
             factor = F32(1.0) - F32(self._phase_ticks) / F32(cfg.release_periods)

@@ -114,6 +114,7 @@ def session(
         recover_at = now + rng.choice((3, 60, 130, 130))
         torque_from = recover_at + rng.choice((5, 50, 50))
         run_index = run_at = -1
+
     laws = [
         (1, 1.0, (40.0, 0.5, 0.2, 0.0)),
         (2, 1.0, (40.0, 0.5, 0.2, 2.0)),

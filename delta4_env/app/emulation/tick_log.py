@@ -14,9 +14,7 @@ from collections.abc import Sequence
 
 from delta4_env.backends.serial.protocol import Brake, McuState, Mode
 
-HEADER = (
-    "time_s,state,mode,brake,brake_out,gripping,q1,q2,q3,q4,tau1,tau2,tau3,tau4\n"
-)
+HEADER = "time_s,state,mode,brake,brake_out,gripping,q1,q2,q3,q4,tau1,tau2,tau3,tau4\n"
 FLUSH_EVERY = 100
 
 
