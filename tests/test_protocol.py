@@ -28,6 +28,8 @@ _CODES = {
 
 
 def _field(f: proto.Field) -> st.SearchStrategy:
+    if f.code == "s":
+        return st.binary(min_size=f.count, max_size=f.count)
     one = _CODES[f.code]
     return st.tuples(*[one] * f.count) if f.count > 1 else one
 
@@ -46,6 +48,9 @@ def sample_frames() -> list[bytes]:
         values = {}
         for f in proto.LAYOUT[t].fields:
             v = (0.123 * (k + 1)) if f.code == "f" else (37 * (k + 1)) % 200
+            if f.code == "s":
+                values[f.name] = b"real rig".ljust(f.count, b"\0")
+                continue
             values[f.name] = [v] * f.count if f.count > 1 else v
         out.append(proto.encode(t, 1000 + k, **values))
     return out
@@ -154,7 +159,7 @@ def test_spec_document_test_vectors() -> None:
             schema_hash=proto.SCHEMA_HASH,
             control_period_us=1000,
         ),
-        proto.encode(proto.MsgType.ENABLE, 2),
+        proto.encode(proto.MsgType.ENABLE, 2, gravity=[-0.69, -0.69, -0.5, 0.0]),
         proto.encode(proto.MsgType.TORQUE, 3, tau=[1.0, -0.5, 0.0, 2.0]),
         proto.encode(proto.MsgType.ESTOP, 4, reason=0),
         proto.encode(
@@ -169,6 +174,8 @@ def test_spec_document_test_vectors() -> None:
             counts=[8440, 8440, -100, 0],
             dq=[0.0, 0.5, -0.5, 0.0],
             tau_applied=[1.0, -0.5, 0.0, 2.0],
+            mode=2,
+            brake=3,
         ),
     ]
     for frame in frames:

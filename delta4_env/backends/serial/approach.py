@@ -29,11 +29,20 @@ def warm_up() -> None:
     JointPD(dt=1e-3, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01).torque(zero, zero, zero, zero)
 
 
-def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: float = 0.5) -> None:
+def approach(
+    robot: _Steppable,
+    q_target: np.ndarray,
+    speed: float,
+    settle: float = 0.5,
+    hold: np.ndarray | None = None,
+) -> None:
     """Move the joints to ``q_target`` under closed-loop joint PID at ``speed`` rad/s.
 
     A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
-    every command goes through ``robot.step`` (safety layer, timing, watchdog).
+    every command goes through ``robot.step`` (safety layer, timing, watchdog). ``hold``: the
+    torque the MCU's hold outputs now (its gravity, N*m), added as a constant feed-forward so
+    that the first TORQUE takes over without a bump; the PID's integral takes up the change of
+    gravity along the move.
     """
     q_target = np.asarray(q_target, dtype=float)
     if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
@@ -46,11 +55,12 @@ def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: floa
     # gentle gains (N*m/rad, N*m*s/rad, N*m/(rad*s)); gravity is taken up by the integral
     law = JointPD(dt=dt, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01)
     still = np.zeros(4)
+    ff = np.zeros(4) if hold is None else np.asarray(hold, dtype=float)
     for k in range(round((duration + settle) / dt)):
         s = min(1.0, k * dt / duration)
         blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
         q, dq = robot.joint_state()
-        robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still))
+        robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still) + ff)
 
 
 def approach_reference(

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env.backends.analytic.model import gravity_torque
 from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.backends.serial.approach import approach, approach_reference
 from delta4_env.backends.serial.approach import warm_up as warm_up_approach
@@ -47,6 +48,7 @@ from delta4_env.backends.serial.link import LinkError
 from delta4_env.backends.serial.onboard import OnboardRun, OnboardSteps
 from delta4_env.backends.serial.protocol import (
     LATCHED_FAULTS,
+    Brake,
     EstopReason,
     Fault,
     McuState,
@@ -71,6 +73,9 @@ class Lifecycle(enum.Enum):
 
 
 APPROACH_ATTEMPTS = 3  # reset's move to the start, restarted after a watchdog trip (host stall)
+GRAVITY_FF_LIMIT = 0.95  # N*m: ENABLE's gravity, inside the MCU's bound (gravity_limit 1.0)
+STOP_WAIT = 1.0  # s: ENABLE retried while the MCU's controlled stop runs (~0.2-0.5 s)
+BRAKE_WAIT = 0.5  # s: the brake's release (40 ms announced) under the hold
 
 
 def _watchdog_only(exc: McuStoppedError) -> bool:
@@ -132,6 +137,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
         self.info: McuInfo | None = None
+        self.hold_torque = np.zeros(4)  # the MCU's hold when the brake released (N*m)
         self.last_error: str | None = None
         self.stop_reason: str | None = None
         self.safety_flags = 0
@@ -159,18 +165,13 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         desc = load() if description is None else description
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
-    def set_onboard_law(
-        self, params: Any, lead: int = 200, hold_periods: int = 5, ramp_periods: int = 50
-    ) -> None:
+    def set_onboard_law(self, params: Any, lead: int = 200, hold_periods: int = 5) -> None:
         """Run ``params`` (a :class:`~.law.LawParams`, None: the host's torques) on the MCU
         from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
         (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead: a host stall up to
-        about lead + hold_periods ms costs nothing."""
-        self._onboard = (
-            None
-            if params is None
-            else OnboardRun(self._ch, params, lead, hold_periods, ramp_periods)
-        )
+        about lead + hold_periods ms costs nothing; a longer one ends in the MCU's controlled
+        stop (BUFFER_UNDERRUN)."""
+        self._onboard = None if params is None else OnboardRun(self._ch, params, lead, hold_periods)
 
     # ---- lifecycle -----------------------------------------------------------------------
     @property
@@ -225,7 +226,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             st = self.acknowledge_faults()
         if st.mcu_state == McuState.IDLE:
             raise BackendError("activate() refused: the MCU lost the session, call reconnect()")
-        st = self._command(MsgType.ENABLE)
+        st = self._enable()
         if st.mcu_state != McuState.ENABLED:
             raise BackendError(
                 f"MCU refused ENABLE (state {McuState(st.mcu_state).name}, reply "
@@ -233,6 +234,34 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             )
         self._state = Lifecycle.ACTIVE
         self.clock.restart()
+
+    def _enable(self) -> Message:
+        """ENABLE with the model's gravity at the measured pose (the MCU's hold preloads it),
+        retried while a controlled stop still runs (NOT_READY); then wait for the brake to
+        release under the hold (docs/protocol.md 8b): TORQUE is NOT_READY until then."""
+        q, _ = self.joint_state()
+        g = np.clip(gravity_torque(self.description, q), -GRAVITY_FF_LIMIT, GRAVITY_FF_LIMIT)
+        end = time.perf_counter() + STOP_WAIT
+        while True:
+            st = self._ch.command(MsgType.ENABLE, self._retry, gravity=[float(x) for x in g])
+            if st.reply != Reply.NOT_READY or time.perf_counter() > end:
+                break
+            time.sleep(0.01)
+        if st.mcu_state != McuState.ENABLED:
+            return st
+        end = time.perf_counter() + BRAKE_WAIT
+        while st.brake not in (Brake.RELEASED, Brake.NONE) and st.mcu_state == McuState.ENABLED:
+            if time.perf_counter() > end:
+                raise BackendError(f"the MCU's brake did not release within {BRAKE_WAIT:.1f} s")
+            time.sleep(0.005)
+            st = self._poll()
+        self.hold_torque = np.asarray(st.tau_applied, dtype=float)
+        return st
+
+    @property
+    def mcu_info(self) -> McuInfo | None:
+        """What the MCU announced at the handshake: limits, brake, the plant behind it."""
+        return self.info
 
     def acknowledge_faults(self) -> Message:
         """Acknowledge latched MCU faults whose cause is gone (DISABLE in FAULT); INACTIVE only."""
@@ -395,7 +424,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         for attempt in range(1, APPROACH_ATTEMPTS + 1):
             self._approaching = True
             try:
-                approach(self, q_target, self.approach_speed or 0.3, settle)
+                approach(self, q_target, self.approach_speed or 0.3, settle, self.hold_torque)
                 return
             except McuStoppedError as exc:
                 if not _watchdog_only(exc) or attempt == APPROACH_ATTEMPTS:
@@ -536,6 +565,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return max(0.01, 5 * self.control_dt)
 
     def _command(self, type_: MsgType) -> Message:
+        if type_ == MsgType.ENABLE:
+            return self._enable()
         return self._ch.command(type_, retry=self._retry)
 
     def _poll(self) -> Message:

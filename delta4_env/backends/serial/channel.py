@@ -45,6 +45,13 @@ class McuInfo:
     n_joints: int
     encoder_bits: int
     torque_limit: float
+    hold_timeout_periods: int = 0  # v4: the hold's watchdog
+    brake: bool = False  # the drives have holding brakes
+    brake_release_ms: int = 0  # servo-on -> released
+    brake_engage_ms: int = 0
+    simulated: bool = False  # the plant behind the MCU is a simulation
+    plant_hash: int = 0  # 32-bit hash of the plant's specification (0: the real rig)
+    plant_label: str = ""  # "real rig", or what the emulator simulates
 
 
 def reply_name(code: int) -> str:
@@ -224,14 +231,15 @@ class McuChannel:
                     f"{timeout * 1e3:.0f} ms (is the firmware running? right port?)"
                 )
 
-    def command(self, type_: MsgType, retry: float) -> Message:
-        """An empty command answered by a STATE (ENABLE, DISABLE, HEARTBEAT, ESTOP_CLEAR)."""
+    def command(self, type_: MsgType, retry: float, **fields: Any) -> Message:
+        """A command answered by a STATE (ENABLE, DISABLE, HEARTBEAT, ESTOP_CLEAR)."""
         return self.request(
             type_,
             lambda m: m.type == MsgType.STATE,
             self.timeout,
             retry=retry,
             what=f"reply to {type_.name}",
+            **fields,
         )
 
     def handshake(self, period_us: int, encoder_bits: int, timeout: float) -> McuInfo:
@@ -281,6 +289,13 @@ class McuChannel:
             ack.n_joints,
             ack.encoder_bits,
             ack.torque_limit,
+            ack.hold_timeout_periods,
+            bool(ack.brake),
+            ack.brake_release_ms,
+            ack.brake_engage_ms,
+            bool(ack.simulated),
+            ack.plant_hash,
+            ack.plant_label.rstrip(b"\0").decode("utf-8", "replace"),
         )
 
     def counters(self) -> dict[str, int]:

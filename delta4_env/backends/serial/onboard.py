@@ -16,6 +16,7 @@ what is left to the host: nothing (zeros), or the residual at its rate.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -43,7 +44,6 @@ class OnboardRun:
         params: LawParams,
         lead: int = 200,
         hold_periods: int = 5,
-        ramp_periods: int = 50,
     ) -> None:
         if not 1 <= lead <= 200:
             raise ValueError(f"lead must be 1..200 samples (the MCU holds 256), got {lead!r}")
@@ -51,7 +51,6 @@ class OnboardRun:
         self.params = params
         self.lead = int(lead)
         self.hold_periods = int(hold_periods)
-        self.ramp_periods = int(ramp_periods)
         self.ref: JointReference | None = None
         self.q = self.dq = self.ddq = np.zeros((0, 4))  # the run's samples: approach + episode
         self.offset = 0  # run tick of the episode's first sample
@@ -114,6 +113,7 @@ class OnboardRun:
             law=int(p.law),
             time_unit=p.time_unit,
             boundary_layer=p.boundary_layer,
+            residual_limit=p.residual_limit,
             gains=p.flat(),
         )
         if st.reply != Reply.OK:
@@ -135,7 +135,6 @@ class OnboardRun:
             run=1,
             report_every=1,
             hold_periods=self.hold_periods,
-            ramp_periods=self.ramp_periods,
         )
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused to start the run: reply {Reply(st.reply).name}")
@@ -216,7 +215,6 @@ class OnboardRun:
                 run=0,
                 report_every=1,
                 hold_periods=0,
-                ramp_periods=1,
             )
 
     def counters(self) -> dict[str, Any]:
@@ -281,6 +279,8 @@ class OnboardSteps:
 class OnMcuLaw:
     """A controller whose law runs on the MCU: the env's loop sends nothing but zeros."""
 
+    authority = 0.0  # the residual's bound, a fraction of the full-scale torque: none
+
     def __init__(self, controller: Any) -> None:
         self.controller = controller
         self.law_params = law_params_from_controller(controller)
@@ -302,6 +302,7 @@ class OnMcuResidual(OnMcuLaw):
     def __init__(self, agent: Any) -> None:
         super().__init__(agent.base)
         self.agent = agent
+        self.authority = min(1.0, abs(float(agent.alpha)))  # |alpha x actor| <= alpha
         self._count = 0
         self._offset = np.zeros(4)
 
@@ -326,5 +327,8 @@ def on_mcu_policy(policy: Any, backend: Any) -> OnMcuLaw:
     if not hasattr(backend, "set_onboard_law"):
         raise ValueError("--on-mcu needs --backend serial:PORT (the law runs on the MCU)")
     wrapped = OnMcuResidual(policy) if hasattr(policy, "rate_divider") else OnMcuLaw(policy)
-    backend.set_onboard_law(wrapped.law_params)
+    full_scale = backend.description.command_full_scale_torque  # the rig's authority, N*m
+    backend.set_onboard_law(
+        dataclasses.replace(wrapped.law_params, residual_limit=wrapped.authority * full_scale)
+    )
     return wrapped
