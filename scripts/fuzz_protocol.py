@@ -40,6 +40,9 @@ def random_message(rng: random.Random, seq: int, types: list[int] | None = None)
     t = rng.choice(types or sorted(proto.LAYOUT))
     values: dict[str, object] = {}
     for f in proto.LAYOUT[t].fields:
+        if f.code == "s":  # a byte string (HELLO_ACK's plant_label)
+            values[f.name] = rng.randbytes(f.count)
+            continue
         items = []
         for _ in range(f.count):
             if f.code == "f":

@@ -86,10 +86,32 @@ class Bench:
         self.now_us = end
         return out
 
-    def enabled(self) -> Bench:
+    def enable(self, gravity: float | list[float] = 0.0) -> proto.Message:
+        values = gravity if isinstance(gravity, list) else [gravity] * 4
+        return self.one(M.ENABLE, gravity=values)
+
+    def enabled(self, gravity: float | list[float] = 0.0) -> Bench:
+        """HELLO, ENABLE, and the ticks until the brake has released (TORQUE accepted)."""
         assert self.hello().reply == R.OK
-        assert self.one(M.ENABLE).mcu_state == S.ENABLED
+        assert self.enable(gravity).mcu_state == S.ENABLED
+        self.release_brake()
         return self
+
+    def release_brake(self) -> None:
+        for _ in range(200):
+            if self.mcu.status().brake in (proto.Brake.RELEASED, proto.Brake.NONE):
+                return
+            self.tick()
+        raise AssertionError("the brake did not release")
+
+    def stopped(self, limit: float = 1.0) -> list[proto.Message]:
+        """Tick until the controlled stop is over (mode OFF or a powered hold)."""
+        out: list[proto.Message] = []
+        for _ in range(round(limit / DT)):
+            if self.mcu.status().mode != proto.Mode.STOP:
+                return out
+            out += self.tick()
+        raise AssertionError("the controlled stop did not end")
 
     def close(self) -> None:
         self.mcu.close()

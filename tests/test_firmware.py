@@ -152,7 +152,7 @@ def test_thumb_tick_instructions_with_ssmc_on_board() -> None:
     from delta4_env.backends.serial.protocol import encode, host_parser
 
     desc = description.load()
-    cfg = McuConfig.from_description(desc, timer_counts_per_rev=16000)
+    cfg = McuConfig.from_description(desc, timer_counts_per_rev=16000, brake=False)
     ref = trajectories.joint_reference(desc, trajectories.resolve("circle"), 1.5, 1e-3)
     mcu = ThumbMcu(cfg, count_instructions=True)
     seq = iter(range(1, 10**6))
@@ -168,24 +168,26 @@ def test_thumb_tick_instructions_with_ssmc_on_board() -> None:
         law=int(p.law),
         time_unit=p.time_unit,
         boundary_layer=p.boundary_layer,
+        residual_limit=0.0,
         gains=p.flat(),
     )
 
-    def sample(k: int) -> bytes:
+    def sample(k: int) -> bytes:  # sample 0 at rest at the start (v4's first sample), then k-1
+        j = max(0, k - 1)
+        z = [0.0] * 4
         return encode(
             M.REFERENCE,
             next(seq),
             index=k,
-            q=ref.q[k].tolist(),
-            dq=ref.dq[k].tolist(),
-            ddq=ref.ddq[k].tolist(),
+            q=ref.q[j].tolist(),
+            dq=ref.dq[j].tolist() if k else z,
+            ddq=ref.ddq[j].tolist() if k else z,
         )
 
-    mcu.receive(hello + encode(M.ENABLE, next(seq)) + law, 1100)
+    enable = encode(M.ENABLE, next(seq), gravity=[0.0] * 4)
+    mcu.receive(hello + enable + law, 1100)
     mcu.receive(b"".join(sample(k) for k in range(100)), 1200)
-    out = mcu.receive(
-        encode(M.RUN, next(seq), run=1, report_every=1, hold_periods=5, ramp_periods=50), 1300
-    )
+    out = mcu.receive(encode(M.RUN, next(seq), run=1, report_every=1, hold_periods=5), 1300)
     assert host_parser().feed(out)[-1].reply == 0
     worst = total = 0
     reports = 0
@@ -195,7 +197,7 @@ def test_thumb_tick_instructions_with_ssmc_on_board() -> None:
             mcu.receive(sample(k + 100), 2000 + 1000 * k + 500)
         q = ref.q[k] + np.radians(0.1) * rng.standard_normal(4) * 0.2
         out = mcu.tick(2000 + 1000 * (k + 1), cfg.timer_counts(q), 0)
-        reports += out.count(bytes([0xA5, 0x5A, 63, 0x83]))
+        reports += out.count(bytes([0xA5, 0x5A, 67, 0x83]))
         worst = max(worst, mcu.instructions_last)
         total += mcu.instructions_last
     print(

@@ -41,8 +41,15 @@ def test_the_stream_exercises_the_state_machine(stream) -> None:
         proto.Reply.EVENT,
         proto.Reply.REFUSED_FAULT,
         proto.Reply.ESTOP_ACTIVE,
+        proto.Reply.NOT_READY,
     } <= replies
     assert sum(m.type == proto.MsgType.REPORT for m in msgs) > 50  # on-board laws ran
+    assert {int(m) for m in proto.Mode} <= {
+        m.mode for m in msgs if m.type != proto.MsgType.HELLO_ACK
+    }
+    assert {int(b) for b in proto.Brake if b != proto.Brake.NONE} <= {
+        m.brake for m in msgs if m.type != proto.MsgType.HELLO_ACK
+    }
     flags = 0
     for m in msgs:
         flags |= m.fault_flags
@@ -53,6 +60,9 @@ def test_the_stream_exercises_the_state_machine(stream) -> None:
         proto.Fault.TORQUE_CLAMPED,
         proto.Fault.DRIVE_ALARM_1,
         proto.Fault.ESTOP_BUTTON,
+        proto.Fault.RATE_LIMITED,
+        proto.Fault.BUFFER_UNDERRUN,
+        proto.Fault.BRAKE_SLIP,  # the scripted rig moves on while the brake holds
     ):
         assert flags & f, f.name
 

@@ -34,7 +34,7 @@ def make(bench: Bench, **changes: object) -> Bench:
 def test_handshake_and_refusals_before_it(bench: Bench) -> None:
     b = bench
     assert b.mcu.status().state == S.IDLE
-    assert b.one(M.ENABLE).reply == R.REFUSED_STATE
+    assert b.enable().reply == R.REFUSED_STATE
     assert b.torque(1.0).reply == R.REFUSED_STATE
     assert b.mcu.torque == (0.0,) * 4 and not b.mcu.servo_on
     ack = b.hello()
@@ -71,7 +71,7 @@ def test_handshake_mismatch(bench: Bench, field: str, value: int, code: proto.Re
     b = bench
     ack = b.hello(**{field: value})
     assert ack.reply == code and ack.mcu_state == S.IDLE
-    assert b.one(M.ENABLE).reply == R.REFUSED_STATE
+    assert b.enable().reply == R.REFUSED_STATE
 
 
 def test_hello_mismatch_order(bench: Bench) -> None:
@@ -100,7 +100,9 @@ def test_hello_in_fault_or_estop_answered_ok(bench: Bench) -> None:
     assert ack.reply == R.OK and ack.mcu_state == S.ESTOP
     assert ack.fault_flags & proto.Fault.ESTOP_HOST
     assert b.one(M.ESTOP_CLEAR).mcu_state == S.DISABLED
-    b.one(M.ENABLE)
+    b.stopped()  # the controlled stop the ESTOP began runs to its end
+    b.enable()
+    b.release_brake()
     b.torque(math.nan)
     ack = b.hello()
     assert ack.reply == R.OK and ack.mcu_state == S.FAULT
@@ -109,7 +111,10 @@ def test_hello_in_fault_or_estop_answered_ok(bench: Bench) -> None:
 
 # ---- TORQUE --------------------------------------------------------------------------------
 def test_torque_applied_clamped_and_echoed(bench: Bench) -> None:
+    """Clamped at the full scale, and rate-limited on the way (0.5 N*m per TORQUE: v4)."""
     b = bench.enabled()
+    for _ in range(2):
+        assert b.torque([1.0, -1.2, 10.0, -10.0]).fault_flags & proto.Fault.RATE_LIMITED
     st = b.torque([1.0, -1.2, 10.0, -10.0])
     assert st.echo_seq == b.seq and st.reply == R.OK
     lim = DESC.command_full_scale_torque
@@ -139,29 +144,31 @@ def test_nan_torque_one_reply_no_event(bench: Bench) -> None:
     assert len(replies) == 1
     (st,) = replies
     assert st.reply == R.BAD_VALUE and st.mcu_state == S.FAULT
-    assert st.fault_flags & proto.Fault.BAD_COMMAND and b.mcu.torque == (0.0,) * 4
+    assert st.fault_flags & proto.Fault.BAD_COMMAND and st.mode == proto.Mode.STOP
     assert b.tick() == []  # and no EVENT at the next tick either
-    assert b.one(M.ENABLE).reply == R.REFUSED_FAULT
+    assert b.enable().reply == R.REFUSED_FAULT
     assert b.one(M.DISABLE).mcu_state == S.DISABLED
-    assert b.one(M.ENABLE).mcu_state == S.ENABLED
+    assert b.enable().reply == R.NOT_READY  # the controlled stop runs to its end first
+    b.stopped()
+    assert b.enable().mcu_state == S.ENABLED
 
 
 def test_stale_checked_before_values(bench: Bench) -> None:
     """Silent point 'order of checks': state, then SEQ, then values: a stale NaN is dropped
     (STALE_SEQ) without faulting."""
     b = bench.enabled()
-    b.torque(1.0)
+    b.torque(0.25)
     st = b.one(M.TORQUE, seq=b.seq - 1, tau=[math.nan] * 4)
     assert st.reply == R.STALE_SEQ and st.mcu_state == S.ENABLED
-    assert b.mcu.torque == (1.0,) * 4
+    assert b.mcu.torque == (0.25,) * 4
 
 
 def test_stale_sequence_dropped(bench: Bench) -> None:
     b = bench.enabled()
-    b.torque(1.0)
-    st = b.torque(1.1, seq=b.seq - 2)  # a delayed duplicate
-    assert st.reply == R.STALE_SEQ and b.mcu.torque == (1.0,) * 4
-    assert b.torque(1.2, seq=b.seq).reply == R.STALE_SEQ  # the same SEQ again
+    b.torque(0.25)
+    st = b.torque(0.375, seq=b.seq - 2)  # a delayed duplicate
+    assert st.reply == R.STALE_SEQ and b.mcu.torque == (0.25,) * 4
+    assert b.torque(0.125, seq=b.seq).reply == R.STALE_SEQ  # the same SEQ again
 
 
 def test_seq_floor_survives_disable_enable(bench: Bench) -> None:
@@ -171,14 +178,18 @@ def test_seq_floor_survives_disable_enable(bench: Bench) -> None:
     b = bench.enabled()
     b.torque(0.5, seq=5000)
     b.one(M.DISABLE, seq=5001)
-    b.one(M.ENABLE, seq=5003)
+    b.stopped()
+    b.one(M.ENABLE, seq=5003, gravity=[0.0] * 4)
+    b.release_brake()
     assert b.torque(0.2, seq=4000).reply == R.STALE_SEQ  # 1000 behind
     assert b.torque(0.2, seq=5002).reply == R.STALE_SEQ  # sent before the ENABLE
     assert b.torque(0.2, seq=5004).reply == R.OK
     b.seq = 5004
     assert b.hello(version=9).reply == R.VERSION_MISMATCH  # a refused HELLO moves nothing
     assert b.hello().reply == R.OK  # a new session: floor = this HELLO's SEQ
-    b.one(M.ENABLE)
+    b.stopped()
+    b.enable()
+    b.release_brake()
     assert b.torque(0.2, seq=b.seq + 1).reply == R.OK
 
 
@@ -188,24 +199,26 @@ def test_seq_floor_after_a_long_idle_wrap(bench: Bench) -> None:
     b = bench.enabled()
     b.torque(0.1)
     b.one(M.DISABLE)
+    b.stopped()
     b.seq += 40_000
-    b.one(M.ENABLE)
+    b.enable()
+    b.release_brake()
     assert b.torque(0.1).reply == R.OK
 
 
 # ---- watchdog ------------------------------------------------------------------------------
 def test_watchdog_trips_between_n_and_n_plus_one_periods(bench: Bench) -> None:
     b = bench.enabled()
-    assert b.advance(0.1) == []  # not armed before the first command
+    assert b.advance(0.1) == []  # the hold: its own watchdog, 250 ms of silence
     assert b.mcu.status().state == S.ENABLED
     b.now_us += 400  # command mid-period
-    b.torque(1.0)
+    b.torque(0.375)
     t_cmd = b.now_us
-    assert b.advance(0.0045) == [] and b.mcu.torque == (1.0,) * 4
+    assert b.advance(0.0045) == [] and b.mcu.torque == (0.375,) * 4
     b.one(M.HEARTBEAT)  # heartbeats never feed the torque watchdog
     (ev,) = b.advance(0.002)
     assert ev.reply == R.EVENT and ev.mcu_state == S.FAULT
-    assert ev.fault_flags & proto.Fault.WATCHDOG and ev.tau_applied == (0.0,) * 4
+    assert ev.fault_flags & proto.Fault.WATCHDOG and ev.mode == proto.Mode.STOP
     lat = b.mcu.status().watchdog_latency_us
     assert 5000 < lat <= 6000
     assert lat == math.ceil((t_cmd + 5000 + 1) / 1000) * 1000 - t_cmd
@@ -215,19 +228,20 @@ def test_watchdog_trips_between_n_and_n_plus_one_periods(bench: Bench) -> None:
 # ---- e-stop --------------------------------------------------------------------------------
 def test_estop_latched_until_explicit_clear(bench: Bench) -> None:
     b = bench.enabled()
-    b.torque(1.0)
+    b.torque(0.4)
     st = b.one(M.ESTOP, reason=int(proto.EstopReason.OPERATOR))
-    assert st.mcu_state == S.ESTOP and b.mcu.torque == (0.0,) * 4
+    assert st.mcu_state == S.ESTOP and st.mode == proto.Mode.STOP  # the controlled stop
     assert st.fault_flags & proto.Fault.ESTOP_HOST
-    for t in (M.ENABLE, M.DISABLE):
-        assert b.one(t).reply == R.REFUSED_FAULT
-    assert b.torque(1.0).reply == R.REFUSED_FAULT
+    assert b.enable().reply == R.REFUSED_FAULT
+    assert b.one(M.DISABLE).reply == R.REFUSED_FAULT
+    assert b.torque(0.4).reply == R.REFUSED_FAULT
     assert b.hello().mcu_state == S.ESTOP  # reconnecting does not clear it
     b.advance(0.05)
     assert b.mcu.status().state == S.ESTOP
     st = b.one(M.ESTOP_CLEAR)
     assert st.mcu_state == S.DISABLED and not st.fault_flags & proto.ESTOP_FAULTS
-    assert b.one(M.ENABLE).mcu_state == S.ENABLED
+    b.stopped()
+    assert b.enable().mcu_state == S.ENABLED
 
 
 def test_estop_reason_any_value(bench: Bench) -> None:
@@ -268,8 +282,8 @@ def test_safety_hole_closed(bench: Bench) -> None:
     b = bench
     assert b.one(M.ESTOP, reason=0).mcu_state == S.ESTOP
     assert b.one(M.ESTOP_CLEAR).mcu_state == S.IDLE
-    assert b.one(M.ENABLE).reply == R.REFUSED_STATE
-    assert b.torque(1.0).reply == R.REFUSED_STATE and b.mcu.torque == (0.0,) * 4
+    assert b.enable().reply == R.REFUSED_STATE
+    assert b.torque(0.4).reply == R.REFUSED_STATE and b.mcu.torque == (0.0,) * 4
     assert b.hello().reply == R.OK
     assert b.hello(schema_hash=3).reply == R.SCHEMA_MISMATCH  # the session ends
     b.one(M.ESTOP, reason=0)
@@ -279,7 +293,7 @@ def test_safety_hole_closed(bench: Bench) -> None:
     b.inputs = 0
     b.tick()
     assert b.one(M.DISABLE).mcu_state == S.IDLE  # ... acknowledged back to IDLE
-    assert b.one(M.ENABLE).reply == R.REFUSED_STATE
+    assert b.enable().reply == R.REFUSED_STATE
 
 
 # ---- drive alarms, limits, encoders -------------------------------------------------------
@@ -325,9 +339,11 @@ def _joint_limit_recovery(b: Bench) -> None:
     (ev,) = b.tick()
     assert ev.fault_flags & proto.Fault.JOINT_LIMIT and ev.mcu_state == S.FAULT
     assert b.one(M.DISABLE).mcu_state == S.DISABLED  # acknowledged, joint still outside
-    st = b.one(M.ENABLE)
+    b.stopped()
+    st = b.enable()
+    b.release_brake()
     assert st.mcu_state == S.ENABLED and st.fault_flags & proto.Fault.LIMIT_RECOVERY
-    assert b.tick() == []  # no trip while in recovery
+    assert b.mcu.status().state == S.ENABLED  # no trip while in recovery
     b.torque([0.5, 0.5, 0.5, 0.5])  # outward (q > upper, +torque): withheld on joint 1
     assert b.mcu.torque == (0.0, 0.5, 0.5, 0.5)
     b.torque([-0.5, 0.5, 0.5, 0.5])  # inward: output
@@ -381,9 +397,14 @@ def test_encoder_error(bench: Bench) -> None:
 
 
 def test_new_session_never_inherits_enable(bench: Bench) -> None:
+    """A HELLO mid-session: DISABLED at once, the controlled stop, servo off at its end."""
     b = bench.enabled()
-    b.torque(1.0)
-    assert b.hello().mcu_state == S.DISABLED and b.mcu.torque == (0.0,) * 4
+    b.torque(0.4)
+    ack = b.hello()
+    assert ack.mcu_state == S.DISABLED and b.mcu.status().mode == proto.Mode.STOP
+    assert b.torque(0.4).reply == R.REFUSED_STATE
+    b.stopped()
+    assert b.mcu.torque == (0.0,) * 4 and not b.mcu.servo_on
 
 
 def test_rx_errors_reported(bench: Bench) -> None:

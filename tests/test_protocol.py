@@ -242,7 +242,7 @@ def test_wrong_length_rejected_without_waiting() -> None:
     bad = proto.SYNC + bytes([60, int(proto.MsgType.TORQUE), 0, 0])
     assert parser.feed_raw(bad) == []
     assert parser.stats.header_errors == 1
-    enable = proto.encode(proto.MsgType.ENABLE, 3)
+    enable = proto.encode(proto.MsgType.ENABLE, 3, gravity=[0.0] * 4)
     assert [f.raw for f in parser.feed_raw(enable)] == [enable]
 
 
@@ -301,7 +301,7 @@ def test_fuzz_each_mcu_one_megabyte(kind: str) -> None:
     assert res["replies_not_matching_reference"] == 0
     assert res["mcu_frames_rx"] == res["reference_accepted"] > res["mcu_replies"] > 10_000
     assert res["mcu_bad_frames"] == res["reference_bad_frames"] > 10_000
-    assert res["valid_recovered"] >= res["valid_frames"] - 10 > 15_000
+    assert res["valid_recovered"] >= res["valid_frames"] - 10 > 14_000  # v4's larger frames
 
 
 def test_fuzz_script_smoke() -> None:

@@ -145,17 +145,17 @@ def session(
                 inputs &= ~bit
                 del hold[bit]
         r = rng.random()
-        if r < 0.0005:
+        if r < 0.001:
             inputs |= IN_ESTOP
             hold[IN_ESTOP] = rng.randrange(3, 40)
             stats.estops += 1
             disrupted(period)
-        elif r < 0.001:
+        elif r < 0.0015:
             bit = IN_ALARM_1 << rng.randrange(4)
             inputs |= bit
             hold[bit] = rng.randrange(2, 20)
             disrupted(period)
-        elif r < 0.0013:
+        elif r < 0.0018:
             inputs |= IN_ENCODER_ERROR
             hold[IN_ENCODER_ERROR] = rng.randrange(1, 5)
             disrupted(period)
@@ -226,17 +226,17 @@ def session(
         r = rng.random()
         if r < 0.03 or (quiet and r < 0.3):
             out += frame(M.HEARTBEAT)
-        elif r < 0.0308:
+        elif r < 0.0312:
             out += frame(M.ESTOP, reason=rng.randrange(256))
             stats.estops += 1
             disrupted(period)
-        elif r < 0.0316:
-            out += hello(good=rng.random() < 0.8)
+        elif r < 0.032:
+            out += hello(good=rng.random() < 0.6)
             disrupted(period)
-        elif r < 0.0325:
+        elif r < 0.0329:
             out += recover()
             disrupted(period)
-        elif r < 0.034:
+        elif r < 0.0344:
             out += enable() if rng.random() < 0.4 else frame(rng.choice((M.DISABLE, M.ESTOP_CLEAR)))
             disrupted(period)
         if rng.random() < 0.02:
