@@ -146,6 +146,17 @@ def _hello(client: RawClient) -> proto.Message:
     )
 
 
+def _enable(client: RawClient) -> proto.Message:
+    """ENABLE (v4: with a gravity feed-forward), then wait for the brake to release."""
+    st = client.request(proto.MsgType.ENABLE, gravity=[0.0] * 4)
+    deadline = time.monotonic() + 2.0
+    while st.brake not in (proto.Brake.RELEASED, proto.Brake.NONE):
+        assert time.monotonic() < deadline, "the brake did not release"
+        time.sleep(0.005)
+        st = client.request(proto.MsgType.HEARTBEAT)
+    return st
+
+
 def _wait_ticks(emu: Emulator, n: int) -> None:
     t0 = emu.stats().ticks
     deadline = time.monotonic() + 2.0
@@ -155,35 +166,40 @@ def _wait_ticks(emu: Emulator, n: int) -> None:
 
 @pytest.mark.timeout(20)
 def test_plant_runs_on_the_tick_with_the_torque_held(served) -> None:
-    """Spec point (e): the plant advances one period per tick under the held torque, whatever
-    the frames; stale and refused TORQUEs change nothing; with the servo off it is braked."""
+    """Spec point (e): the plant advances one period per tick under the held torque plus the
+    brakes' (v4: no implicit brake), whatever the frames; stale and refused TORQUEs change
+    nothing; after the controlled stop the brake holds it."""
     emu, client, plant = served
     assert emu.device.startswith("/dev/pts/")
     assert _hello(client).reply == proto.Reply.OK
-    _wait_ticks(emu, 20)
-    assert emu.stats().plant_steps == 0  # DISABLED: SON off, brakes hold the robot
     q_home = plant.joint_state()[0]
-    assert client.request(proto.MsgType.ENABLE).mcu_state == S.ENABLED
+    _wait_ticks(emu, 20)
+    assert np.allclose(plant.joint_state()[0], q_home, atol=1e-4)  # the brakes hold it
+    assert _enable(client).mcu_state == S.ENABLED
     first = client.request(proto.MsgType.TORQUE, tau=[0.02] * 4)
     assert np.allclose(np.asarray(first.counts) * DESC.encoder_resolution, q_home, atol=1e-4)
     steps0, ticks0 = emu.stats().plant_steps, emu.stats().ticks
-    stale = client.request(proto.MsgType.TORQUE, tau=[-1.0] * 4)  # newer: applied
+    stale = client.request(proto.MsgType.TORQUE, tau=[-0.4] * 4)  # newer: applied
     assert stale.reply == proto.Reply.OK
     client.seq -= 5
-    assert client.request(proto.MsgType.TORQUE, tau=[1.0] * 4).reply == proto.Reply.STALE_SEQ
+    assert client.request(proto.MsgType.TORQUE, tau=[0.4] * 4).reply == proto.Reply.STALE_SEQ
     client.seq += 10
-    assert emu.stats().applied_torque == pytest.approx((-1.0,) * 4)
+    assert emu.stats().applied_torque == pytest.approx((-0.4,) * 4)
     _wait_ticks(emu, 30)  # no more commands: the torque is held until the watchdog (200 ms)
     st = emu.stats()
     assert st.mcu_state == S.ENABLED
     assert st.plant_steps - steps0 == pytest.approx(st.ticks - ticks0, abs=2)
     assert st.torque_commands == 2
     q_now = client.request(proto.MsgType.HEARTBEAT).counts
-    assert np.all(np.asarray(q_now) < first.counts[0])  # it moved under the held -1 N*m
-    client.request(proto.MsgType.DISABLE)
-    steps = emu.stats().plant_steps
+    assert np.all(np.asarray(q_now) < first.counts[0])  # it moved under the held -0.4 N*m
+    client.request(proto.MsgType.DISABLE)  # the controlled stop: decelerate, brake, servo off
+    deadline = time.monotonic() + 3.0
+    while client.request(proto.MsgType.HEARTBEAT).mode != proto.Mode.OFF:
+        assert time.monotonic() < deadline, "the controlled stop did not end"
+        time.sleep(0.01)
+    q_braked = plant.joint_state()[0]
     _wait_ticks(emu, 20)
-    assert emu.stats().plant_steps == steps  # braked again
+    assert np.allclose(plant.joint_state()[0], q_braked, atol=1e-4)  # braked (its play)
 
 
 @pytest.mark.timeout(20)
@@ -194,16 +210,15 @@ def test_emulator_watchdog_on_stalled_host(strict_served) -> None:
     tick more than N periods after the command, however late that tick runs."""
     emu, client, _ = strict_served
     _hello(client)
-    client.request(proto.MsgType.ENABLE)
+    _enable(client)
     cmd = client.request(proto.MsgType.TORQUE, tau=[0.2] * 4)
     assert cmd.reply == proto.Reply.OK and cmd.mcu_state == S.ENABLED
     events = [m for m in client.read(0.05) if m.reply == proto.Reply.EVENT]  # stall: 50 ms
     st = emu.stats()
     assert st.watchdog_trips == 1 and st.mcu_state == S.FAULT
-    assert st.applied_torque == (0.0,) * 4
     (latency,) = st.watchdog_latencies_s
-    (ev,) = events
-    assert ev.fault_flags & proto.Fault.WATCHDOG
+    ev = events[0]  # then the stop's own EVENTs (the brake engaging)
+    assert ev.fault_flags & proto.Fault.WATCHDOG and ev.mode == proto.Mode.STOP
     assert (ev.mcu_time_us - cmd.mcu_time_us) * 1e-6 == pytest.approx(latency, abs=1e-6)
     print(f"watchdog latency ({st.mcu_kind}, emulator clock): {latency * 1e3:.3f} ms")
     assert latency > 5 * DT
@@ -215,7 +230,7 @@ def test_emulator_watchdog_on_stalled_host(strict_served) -> None:
 def test_emulator_rig_faults(served) -> None:
     emu, client, _ = served
     _hello(client)
-    client.request(proto.MsgType.ENABLE)
+    _enable(client)
     client.request(proto.MsgType.TORQUE, tau=[0.1] * 4)
     emu.set_drive_alarm(2)
     events = client.read(0.02)

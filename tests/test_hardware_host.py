@@ -57,6 +57,7 @@ class Rig:
 
     def connect(self, **options: object) -> SerialBackend:
         options.setdefault("reset_tolerance", None)
+        options.setdefault("gravity_feedforward", False)  # the toy plant has no gravity
         self.host = SerialBackend.from_port(self.emu.device, DESC, DT, **options)
         return self.host
 
@@ -133,7 +134,7 @@ def test_reconnect_never_reactivates(rig: Rig) -> None:
     host.reconnect()
     assert host.state == L.INACTIVE
     assert rig.emu.stats().mcu_state == S.DISABLED  # the new HELLO disabled the drives
-    assert rig.emu.stats().applied_torque == (0.0,) * 4
+    _until(lambda: rig.emu.stats().applied_torque == (0.0,) * 4)  # after the controlled stop
     with pytest.raises(BackendError, match="not ACTIVE"):
         host.step(np.zeros(4))
     host.activate()
@@ -217,10 +218,11 @@ def test_any_exception_in_step_sends_estop(rig: Rig, monkeypatch: pytest.MonkeyP
 def test_safety_layer_limits_the_command(rig: Rig) -> None:
     host = rig.connect(torque_scale=0.3)
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
-    host.step(np.array([10.0, -10.0, 0.1, 0.0]))
+    for _ in range(4):  # v4: the MCU rate-limits (0.5 N*m per TORQUE) on the way
+        host.step(np.array([10.0, -10.0, 0.1, 0.0]))
     part = 0.3 * DESC.peak_torque  # below the MCU's clamp (command_full_scale_torque)
     assert part < DESC.command_full_scale_torque
-    _until(lambda: rig.emu.stats().torque_commands == 1)
+    _until(lambda: rig.emu.stats().torque_commands == 4)
     assert np.allclose(rig.emu.stats().applied_torque, [part, -part, 0.1, 0.0], atol=1e-6)
     assert host.safety_flags & FLAG_TORQUE
     assert not rig.emu.stats().fault_flags & proto.Fault.TORQUE_CLAMPED
@@ -229,9 +231,10 @@ def test_safety_layer_limits_the_command(rig: Rig) -> None:
 def test_mcu_clamps_at_the_full_scale_torque(rig: Rig) -> None:
     host = rig.connect()
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
-    host.step(np.array([3.0, -3.0, 0.1, 0.0]))
+    for _ in range(4):  # v4: the MCU rate-limits (0.5 N*m per TORQUE) on the way
+        host.step(np.array([3.0, -3.0, 0.1, 0.0]))
     lim = DESC.command_full_scale_torque
-    _until(lambda: rig.emu.stats().torque_commands == 1)
+    _until(lambda: rig.emu.stats().torque_commands == 4)
     assert np.allclose(rig.emu.stats().applied_torque, [lim, -lim, 0.1, 0.0], atol=1e-6)
     assert rig.emu.stats().fault_flags & proto.Fault.TORQUE_CLAMPED
 
@@ -299,7 +302,7 @@ def test_watchdog_on_host_stall(strict_rig: Rig) -> None:
     time.sleep(0.05)  # the host stalls
     st = rig.emu.stats()
     assert st.watchdog_trips == 1 and st.mcu_state == S.FAULT
-    assert st.applied_torque == (0.0,) * 4
+    _until(lambda: rig.emu.stats().applied_torque == (0.0,) * 4)  # the controlled stop's end
     (latency,) = st.watchdog_latencies_s
     print(f"watchdog latency on host stall ({st.mcu_kind}): {latency * 1e3:.3f} ms")
     assert 5 * DT < latency <= 6 * DT + st.ticks_late_max_s + 1e-6
@@ -687,8 +690,9 @@ def test_onboard_law_tracks_and_survives_a_host_stall(rig: Rig) -> None:
     assert rig.emu.stats().torque_commands == 0  # no TORQUE frame at all: the law ran there
 
 
-def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
-    """A host stall far beyond the lead: hold, ramp, BUFFER_UNDERRUN; zero torque at the end."""
+def test_onboard_underrun_holds_then_stops(rig: Rig) -> None:
+    """A host stall far beyond the lead: the pose held for hold_periods, then BUFFER_UNDERRUN
+    and the controlled stop (v4: no ramp to zero under servo); braked, zero torque, at the end."""
     from delta4_env.backends.serial.backend import McuStoppedError
 
     host = _onboard_host(rig)
@@ -696,18 +700,16 @@ def test_onboard_underrun_holds_ramps_and_stops(rig: Rig) -> None:
     host.reset(ref.q[0], np.zeros(4), np.zeros(4), reference=ref)
     for _ in range(200):
         host.step(np.zeros(4))
-    time.sleep(0.6)  # beyond the 200 ms lead, the 5 ms hold and the 50 ms ramp
+    time.sleep(0.6)  # beyond the 200 ms lead and the 5 ms hold
     with pytest.raises(McuStoppedError, match="fell behind the law's reference buffer"):
         for _ in range(1000):
             host.step(np.zeros(4))
     st = rig.emu.stats()
     assert st.mcu_state == S.ESTOP or st.fault_flags & proto.Fault.BUFFER_UNDERRUN
-    assert st.applied_torque == (0.0,) * 4
+    _until(lambda: rig.emu.stats().applied_torque == (0.0,) * 4)  # the stop's end: braked
     log = host._onboard.underrun_log
-    assert len(log) == 5 + 49  # hold_periods, then the ramp until its last tick
-    lim = DESC.command_full_scale_torque
-    for r, (*_x, tau) in enumerate(log[5:], start=1):  # the r-th ramp tick: factor 1 - r/50
-        assert max(abs(t) for t in tau) <= lim * (1 - r / 50) + 1e-6
+    assert len(log) == 5  # hold_periods, then the stop (no more REPORTs)
+    assert rig.emu.mcu.status().mode == proto.Mode.OFF  # braked, servo off
 
 
 def test_on_mcu_needs_the_serial_backend_and_a_paper_law() -> None:

@@ -110,6 +110,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         spin: float = 3e-4,
         busy_wait: bool = False,
         history: int = 200_000,
+        gravity_feedforward: bool = True,
     ) -> None:
         super().__init__(plant, control_dt, substeps, render_mode=render_mode)
         if substeps != 1:
@@ -133,6 +134,9 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
         self.busy_wait = bool(busy_wait)
+        # ENABLE's gravity from the description's model (False: a plant without gravity, such as
+        # the emulator's toy integrator; the MCU's hold then takes the load up by its integral)
+        self.gravity_feedforward = bool(gravity_feedforward)
         self.safety = SafetyLimits.from_description(description, torque_scale=torque_scale)
         self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
@@ -240,7 +244,9 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         retried while a controlled stop still runs (NOT_READY); then wait for the brake to
         release under the hold (docs/protocol.md 8b): TORQUE is NOT_READY until then."""
         q, _ = self.joint_state()
-        g = np.clip(gravity_torque(self.description, q), -GRAVITY_FF_LIMIT, GRAVITY_FF_LIMIT)
+        g = np.zeros(4)
+        if self.gravity_feedforward:
+            g = np.clip(gravity_torque(self.description, q), -GRAVITY_FF_LIMIT, GRAVITY_FF_LIMIT)
         end = time.perf_counter() + STOP_WAIT
         while True:
             st = self._ch.command(MsgType.ENABLE, self._retry, gravity=[float(x) for x in g])

@@ -164,7 +164,7 @@ class McuChannel:
             self.mcu_state = McuState(msg.mcu_state)
         except ValueError:
             self.mcu_state = McuState.FAULT
-        self.fault_flags = msg.fault_flags
+        prev_flags, self.fault_flags = self.fault_flags, msg.fault_flags
         self.mcu_time_us = msg.mcu_time_us
         if self._mcu_bad_last is not None:
             self.mcu_bad_total += (msg.rx_bad_frames - self._mcu_bad_last) & 0xFFFF
@@ -174,8 +174,8 @@ class McuChannel:
             self.torque_applied_us = msg.mcu_time_us  # also when the reply came late
         if msg.reply == Reply.EVENT:
             self.events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))
-            if msg.fault_flags & Fault.WATCHDOG:
-                self.watchdog_trips += 1
+            if msg.fault_flags & Fault.WATCHDOG and not prev_flags & Fault.WATCHDOG:
+                self.watchdog_trips += 1  # once: the stop's later EVENTs carry the flag too
         if msg.fault_flags & ESTOP_FAULTS and self.mcu_state != McuState.ESTOP:
             self.mcu_state = McuState.ESTOP  # defensive: trust the flag over the state byte
 

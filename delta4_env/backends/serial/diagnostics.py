@@ -173,9 +173,10 @@ class LinkReporting:
         applied = self._ch.torque_applied_us
         if applied is None:
             return None
-        for t_us, _, flags in reversed(self._ch.events):
-            if flags & Fault.WATCHDOG:
-                return ((t_us - applied) & 0xFFFFFFFF) * 1e-6
+        for t_us, _, flags in self._ch.events:  # the first trip after it (v4: the stop's later
+            after = (t_us - applied) & 0xFFFFFFFF  # EVENTs carry the latched flag too)
+            if flags & Fault.WATCHDOG and after < 0x80000000:
+                return after * 1e-6
         return None
 
     def timing_stats(self, watchdog_periods: int | None = None) -> dict[str, Any]:
