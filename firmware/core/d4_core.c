@@ -347,6 +347,8 @@ void d4_core_tick(d4_core_t *c, uint32_t now_us, const int32_t timer[4], uint32_
         c->prev_timer[i] = j;
     }
     c->have_sample = 1;
+    for (unsigned i = 0; i < D4_N_JOINTS; i++) /* the load the outputs carry, low-passed */
+        c->tau_lp[i] = c->tau_lp[i] + D4_PRELOAD_ALPHA * (c->torque[i] - c->tau_lp[i]);
     c->inputs = inputs;
     /* e-stop button: latched in any state, an EVENT even when already in ESTOP; category 0 */
     if ((inputs & D4_IN_ESTOP) && !(c->faults & D4_FAULT_ESTOP_BUTTON)) {

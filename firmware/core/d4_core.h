@@ -114,6 +114,8 @@ typedef struct {
     float vref[4];          /* the stop's reference velocity, rad/s */
     float integ[4];         /* the hold's integrator, N*m */
     float released_tau[4];  /* the torque when the release ramp began */
+    float tau_lp[4];        /* the torque output low-passed (D4_PRELOAD_ALPHA per tick): the
+                               preload of a stop's and of RUN 0's hold, N*m */
     /* joints */
     int32_t prev_timer[4];
     int32_t counts[4];      /* wire counts */

@@ -15,6 +15,7 @@ static inline float d4_clampf(float x, float lim) { return x > lim ? lim : (x < 
 static inline float d4_absf(float x) { return x < 0.0f ? -x : x; }
 
 /* d4_stop.c */
+#define D4_PRELOAD_ALPHA 0.03125f /* 1/32 per tick: the filter of tau_lp (~32 ms at 1 kHz) */
 void d4_stop_init(d4_core_t *c);
 void d4_brake_release(d4_core_t *c);
 void d4_brake_engage(d4_core_t *c);

@@ -147,7 +147,7 @@ void d4_on_run(d4_core_t *c, const d4_frame_t *f, uint32_t now_us) {
     if (run == 0) {
         if (c->state == D4_STATE_ENABLED && running) { /* back to the hold, bumpless */
             float preload[4];
-            for (unsigned i = 0; i < 4; i++) preload[i] = c->torque[i];
+            for (unsigned i = 0; i < 4; i++) preload[i] = c->tau_lp[i];
             d4_end_run(c);
             d4_start_hold(c, preload);
         }

@@ -80,6 +80,7 @@ void d4_start_hold(d4_core_t *c, const float preload[4]) {
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {
         c->vref[i] = 0.0f;
         c->integ[i] = d4_clampf(preload[i], c->cfg.hold_integral_limit);
+        c->tau_lp[i] = c->integ[i];
     }
 }
 
@@ -88,7 +89,9 @@ void d4_begin_stop(d4_core_t *c) {
     if (c->mode == D4_MODE_OFF || c->mode == D4_MODE_STOP) return;
     float preload[4];
     d4_end_run(c);
-    for (unsigned i = 0; i < D4_N_JOINTS; i++) preload[i] = c->torque[i];
+    /* the preload: the load the outputs carried over the last ~32 ms (the torque of this very
+       tick may be a law's reaction to a held or refused sample, or noise) */
+    for (unsigned i = 0; i < D4_N_JOINTS; i++) preload[i] = c->tau_lp[i];
     c->mode = D4_MODE_STOP;
     d4_joint_q(c, c->target);
     for (unsigned i = 0; i < D4_N_JOINTS; i++) {

@@ -224,6 +224,7 @@ class Mcu(McuRun, McuStop):
                 self._dq[i] = self._dq[i] + self._alpha * (raw - self._dq[i])
             self._prev[i] = j
         self._have_sample = True
+        self._filter_load()
         self.inputs = inputs
         if inputs & IN_ESTOP and not self.faults & Fault.ESTOP_BUTTON:
             self.faults |= Fault.ESTOP_BUTTON  # category 0: the button removes power

@@ -177,7 +177,7 @@ class McuRun:
         first = self._ref.get(0)
         if run == 0:
             if self.state == McuState.ENABLED and self.running:
-                preload = list(self._torque)
+                preload = list(self._tau_lp)
                 self._end_run()
                 self._start_hold(preload)  # RUN 0 returns to the hold, bumpless
         elif self.state != McuState.ENABLED:

@@ -22,6 +22,7 @@ from delta4_env.backends.serial.protocol import N_JOINTS, Brake, Fault, Mode
 
 PHASE_DECEL, PHASE_ENGAGE, PHASE_RELEASE, PHASE_WATCH = 0, 1, 2, 3
 ZERO = F32(0.0)
+PRELOAD_ALPHA = F32(0.03125)  # 1/32 per tick: the filter of the preload (~32 ms at 1 kHz)
 
 
 class McuStop:
@@ -47,6 +48,7 @@ class McuStop:
         self._phase_ticks = 0
         self._still = 0
         self._released_tau = [ZERO] * N_JOINTS
+        self._tau_lp = [ZERO] * N_JOINTS  # the torque output low-passed: the stops' preload
         self.stops = 0
         self._kp, self._kd, self._ki = F32(cfg.hold_kp), F32(cfg.hold_kd), F32(cfg.hold_ki)
         self._ilim = F32(cfg.hold_integral_limit)
@@ -112,6 +114,13 @@ class McuStop:
         self._target = self._q32()
         self._vref = [ZERO] * N_JOINTS
         self._integ = [self._clamp(F32(g), self._ilim) for g in preload]
+        self._tau_lp = list(self._integ)
+
+    def _filter_load(self) -> None:
+        """Once per tick, before anything else acts: the torque output low-passed."""
+        for i in range(N_JOINTS):
+            lp = self._tau_lp[i]
+            self._tau_lp[i] = lp + PRELOAD_ALPHA * (self._torque[i] - lp)
 
     # ---- the stops -------------------------------------------------------------------------
     def _powered(self) -> bool:
@@ -123,7 +132,7 @@ class McuStop:
             return
         vmax = F32(min(self.config.ref_velocity, 3.4e38))  # as the C config stores it
         self._end_run()
-        preload = list(self._torque)
+        preload = list(self._tau_lp)  # the load over ~32 ms, not this tick's (a law's jolt)
         self.mode = Mode.STOP
         self._target = self._q32()
         self._vref = [self._clamp(v, vmax) for v in self._dq]
