@@ -83,8 +83,8 @@ class McuConfig:
     track_limit: float = math.radians(3.0)  # rad: |q_d - q| beyond this ...
     track_periods: int = 20  # ... for this many periods: TRACKING stop
     transfer_periods: int = 200  # RUN's bumpless transfer: the offset decays over this long
-    law_kp_max: float = 150.0  # V/deg: the effective proportional gain of a LAW (8c)
-    law_kd_max: float = 1.0  # V*s/deg: the effective derivative gain of a LAW
+    law_kp_max: float = 100.0  # V/deg: the effective proportional gain of a LAW (8c)
+    law_kd_max: float = 0.9  # V*s/deg: the effective derivative gain of a LAW (8c)
     # the plant behind the board (HELLO_ACK): the emulator's, or the real rig
     simulated: bool = True
     plant_label: str = "unknown plant"
