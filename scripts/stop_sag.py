@@ -38,7 +38,13 @@ ROOT = Path(__file__).resolve().parents[1]
 MODULES = ("stop_cases.py", "stop_scenarios.py", "brake.py")
 # Scenarios whose trigger comes while the arm moves: the sag is the travel after standstill
 # (the braking distance from the trigger is in the `sag` column and cannot be 0.2 deg).
-MOVING = {"stall_10ms_moving", "stall_100ms_moving", "stall_forever_moving", "ref_beyond_limits"}
+MOVING = {
+    "stall_10ms_moving",
+    "stall_100ms_moving",
+    "stall_forever_moving",
+    "streamer_killed_moving",
+    "ref_beyond_limits",
+}
 # Not a stop: the run goes on with the residual decayed to zero (RESIDUAL_STALE).
 NO_STOP = {"agent_killed"}
 # A brake that cannot hold: the stop must end in a powered hold (BRAKE_SLIP), as without one.

@@ -108,6 +108,29 @@ def _streamer_killed(rig: Rig) -> int:
     return i0
 
 
+def _streamer_killed_moving(rig: Rig) -> int:
+    """The law on the MCU tracking a descent at 1 rad/s (after a 0.25 s ramp), the streamer
+    killed 0.3 s in: the buffer (200 ms) runs on, then the underrun's controlled stop."""
+    _torque_session(rig, settle=0.1)
+    q0 = rig.q().copy()
+    vmax, t1 = 1.0, 0.25
+
+    def ref(k: int) -> tuple[np.ndarray, np.ndarray]:
+        t = k * DT
+        if t < t1:
+            return q0 + 0.5 * vmax / t1 * t * t, np.full(4, vmax * t / t1)
+        return q0 + 0.5 * vmax * t1 + vmax * (t - t1), np.full(4, vmax)
+
+    host = LawHost(rig, ref)
+    host.law()
+    host.start()
+    rig.run(0.3, host)
+    i0 = len(rig.rows)
+    host.streaming = False
+    rig.run(AFTER, host)
+    return i0
+
+
 def _agent_killed(rig: Rig) -> int:
     host = _law_session(rig)
     host.agent = np.full(4, 0.2)
@@ -209,6 +232,7 @@ SCENARIOS: dict[str, Callable[[Rig], int]] = {
     "stall_100ms_moving": _stall(0.100, True),
     "stall_forever_moving": _stall(None, True),
     "streamer_killed": _streamer_killed,
+    "streamer_killed_moving": _streamer_killed_moving,
     "agent_killed": _agent_killed,
     "ref_jump_0.3deg": _ref_jump(0.3),
     "ref_jump_5deg": _ref_jump(5.0),

@@ -264,6 +264,14 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self.hold_torque = np.asarray(st.tau_applied, dtype=float)
         return st
 
+    def poll(self) -> Message:
+        """A fresh STATE (HEARTBEAT): in the hold after :meth:`activate` (no TORQUE sent) it
+        keeps the hold's watchdog fed and reports the hold's torque, mode and brake; it never
+        feeds the torque watchdog. For bring-up checks (docs/hardware-bringup.md, step 9)."""
+        if self._state == Lifecycle.UNCONFIGURED:
+            raise BackendError("poll(): backend not configured")
+        return self._poll()
+
     @property
     def mcu_info(self) -> McuInfo | None:
         """What the MCU announced at the handshake: limits, brake, the plant behind it."""
@@ -281,7 +289,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return st
 
     def deactivate(self) -> None:
-        """Disable the drives (zero torque): ACTIVE -> INACTIVE."""
+        """DISABLE: ACTIVE -> INACTIVE. The MCU ends in its controlled stop (braked at
+        standstill, or a powered hold without a brake: docs/protocol.md 8b), not at once."""
         if self._state == Lifecycle.INACTIVE:
             return
         self._require(Lifecycle.ACTIVE, "deactivate()")
