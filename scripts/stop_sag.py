@@ -31,24 +31,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from delta4_env.app.emulation.stop_cases import SCENARIOS, run_scenario
+from delta4_env.app.emulation.stop_cases import SCENARIOS, goal, run_scenario
 from delta4_env.backends.serial import protocol as proto
 
 ROOT = Path(__file__).resolve().parents[1]
 MODULES = ("stop_cases.py", "stop_scenarios.py", "brake.py")
-# Scenarios whose trigger comes while the arm moves: the sag is the travel after standstill
-# (the braking distance from the trigger is in the `sag` column and cannot be 0.2 deg).
-MOVING = {
-    "stall_10ms_moving",
-    "stall_100ms_moving",
-    "stall_forever_moving",
-    "streamer_killed_moving",
-    "ref_beyond_limits",
-}
-# Not a stop: the run goes on with the residual decayed to zero (RESIDUAL_STALE).
-NO_STOP = {"agent_killed"}
-# A brake that cannot hold: the stop must end in a powered hold (BRAKE_SLIP), as without one.
-BRAKE_FAULT = {"brake_too_weak", "brake_stuck_released"}
 
 
 def run_rows(mcus: list[str], brakes: list[str], scenarios: list[str]) -> list[dict]:
@@ -93,22 +80,6 @@ def run_v3(ref: str, mcus: list[str], brakes: list[str], scenarios: list[str]) -
         return rows
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-def goal(r: dict) -> tuple[str, bool]:
-    """The goal of issue 19 for row ``r`` (v4) and whether it is met."""
-    name, brake = r["scenario"], r["brake"]
-    if r["end"] == "n/a":
-        return "n/a (needs a brake)", True
-    sag = r["settle_sag_deg"] if name in MOVING else r["sag_deg"]
-    which = "settle" if name in MOVING else "sag"
-    if r["limit_reached"] or sag is None:
-        return "no joint limit, at rest", False
-    if name in NO_STOP:
-        return f"run goes on, {which} <= 0.5", r["end"] == "powered hold" and sag <= 0.5
-    if brake == "real" and name not in BRAKE_FAULT:
-        return f"braked, {which} <= 0.2", r["end"] == "braked" and sag <= 0.2
-    return f"powered hold, {which} <= 0.5", r["end"] == "powered hold" and sag <= 0.5
 
 
 def _f(x: object, spec: str) -> str:

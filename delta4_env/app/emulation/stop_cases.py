@@ -251,6 +251,37 @@ BRAKE_CASES = {  # scenarios that bring their own brake (with --brake real)
 }
 
 
+# Scenarios whose trigger comes while the arm moves: the sag is the travel after standstill
+# (the braking distance from the trigger is in ``sag_deg`` and cannot be 0.2 deg).
+MOVING = {
+    "stall_10ms_moving",
+    "stall_100ms_moving",
+    "stall_forever_moving",
+    "streamer_killed_moving",
+    "ref_beyond_limits",
+}
+NO_STOP = {"agent_killed"}  # not a stop: the run goes on, the residual decayed (RESIDUAL_STALE)
+BRAKE_FAULT = set(BRAKE_CASES)  # a brake that cannot hold: the stop ends in a powered hold
+
+
+def goal(r: dict) -> tuple[str, bool]:
+    """Issue 19's goal for a result row (``dataclasses.asdict`` of a v4 :class:`Result`, NaN as
+    None) and whether it is met: with a brake, braked at standstill within 0.2 deg; without one
+    (or with a brake that cannot hold), a powered hold within 0.5 deg; never a joint limit."""
+    name, brake = r["scenario"], r["brake"]
+    if r["end"] == "n/a":
+        return "n/a (needs a brake)", True
+    sag = r["settle_sag_deg"] if name in MOVING else r["sag_deg"]
+    which = "settle" if name in MOVING else "sag"
+    if r["limit_reached"] or sag is None:
+        return "no joint limit, at rest", False
+    if name in NO_STOP:
+        return f"run goes on, {which} <= 0.5", r["end"] == "powered hold" and sag <= 0.5
+    if brake == "real" and name not in BRAKE_FAULT:
+        return f"braked, {which} <= 0.2", r["end"] == "braked" and sag <= 0.2
+    return f"powered hold, {which} <= 0.5", r["end"] == "powered hold" and sag <= 0.5
+
+
 def run_scenario(name: str, kind: str = "python", brake: str = "real") -> Result:
     """Play scenario ``name`` on MCU ``kind`` with ``--brake`` ``brake``; its measurements."""
     if name not in SCENARIOS:
