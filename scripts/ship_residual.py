@@ -80,6 +80,7 @@ def ship(run: Path) -> None:
     src = run / f"seed_{seed}"
     shutil.copyfile(src / "final_model.zip", MODEL)
     meta = json.loads((src / "final_model.json").read_text())
+    META.write_text(json.dumps(meta, indent=2) + "\n")  # the model's own metadata, before scoring
     meta["script"] = "scripts/train_residual.sh"
     meta["shipped_as"] = f"median seed of {len(report['seeds'])} ({run.name}/report.json)"
     meta["eval_paper_circle"] = {
