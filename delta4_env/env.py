@@ -19,7 +19,6 @@ that depends only on the episode is prepared at reset.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
@@ -45,6 +44,7 @@ from delta4_env.backends import DEFAULT_BACKEND, Backend, make_backend
 from delta4_env.description import RobotDescription
 from delta4_env.env_copy import CopyByReplay
 from delta4_env.errors import BackendError, PhysicsError
+from delta4_env.plant_spec import episode_plant
 from delta4_env.safety import SafetyLimits
 from delta4_env.tasks import DEFAULT_TASK, Task, make_task
 from delta4_env.tasks.track import RewardWeights
@@ -138,18 +138,20 @@ class Delta4Env(CopyByReplay, gym.Env):
             render_mode=render_mode,
             **(backend_options or {}),
         )
-        self._drive = DriveChain(self.disturbances, self.dt)
+        # a real robot (or its emulator) has its own sensors, drives and faults: none simulated
+        own = self.backend.simulated
+        self._drive = DriveChain(self.disturbances if own else dist_mod.Disturbances(), self.dt)
         if self._drive.active:
             warm_up_drive()
         self._sensors = dist_mod.SensorModel(self.description, self.disturbances)
-        if not self.backend.simulated:  # a real robot measures itself: no simulated sensors
+        if not own:
             self._sensors = dist_mod.SensorModel.none()
         self.observation_space = observation.space(self.description)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._obs_bounds = np.stack((self.observation_space.low, self.observation_space.high))
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         self._peak = self.description.peak_torque
-        fault = self.disturbances.fault
+        fault = self.disturbances.fault if own else None
         self._fault_joint = fault.joint if fault is not None else -1
         self._fault_start = fault.start if fault is not None else math.inf
         self._fault_scale = fault.scale if fault is not None else 1.0
@@ -211,11 +213,9 @@ class Delta4Env(CopyByReplay, gym.Env):
 
     def _start(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
         """Everything of :meth:`reset` after seeding (a copy replays it from a saved RNG)."""
+        # the plant's draws first (plant_spec.SEED_RULE): an emulated rig makes the same ones
+        plant = episode_plant(self.plant, self.disturbances, self.np_random)
         ref = self.task.reset(self.np_random)
-        plant = self.plant
-        if self.disturbances.ripple_phase is None and any(plant.ripple_amplitude):
-            phases = tuple(self.np_random.uniform(0.0, 2.0 * math.pi, 4).tolist())
-            plant = dataclasses.replace(plant, ripple_phase=phases)
         q0, dq0, pose0 = ref.q[0], ref.dq[0], ref.x[0]
         if plant.description is not self.description:  # model error: the truth differs
             pose0, _ = kinematics.forward(plant.description, q0, pose0)

@@ -6,11 +6,13 @@ Python reference, the C core, or its Cortex-M4 build under Unicorn: :mod:`.mcu_s
 answers every frame and runs its 1 kHz tick on the emulator's monotonic clock.
 
 Physics is *tick-clocked*, as on the rig (docs/protocol.md section 7): at every tick the plant
-is advanced one period under the torque the MCU outputs (the last fresh command, held), then the
-encoders are sampled and the MCU's tick runs (watchdog, limits, e-stop, drive alarms). While
-the servo-on lines are off the robot is held by its brakes (the plant does not move, its
-velocity is zero), so a disabled or faulted rig stays where it stopped. A late emulator catches
-up at most ten periods at once. Frames never step the plant.
+(:mod:`.plant`: physics, drives, encoders) is advanced one period under the torque the MCU
+outputs (the last fresh command, held), then the encoders are sampled and the MCU's tick runs
+(watchdog, limits, e-stop, drive alarms). While the servo-on lines are off the robot is held by
+its brakes (the plant does not move, its velocity is zero), so a disabled or faulted rig stays
+where it stopped. A late emulator catches up at most ten periods at once. Frames never step the
+plant; an EPISODE frame (the episode seed, docs/protocol.md section 17) goes to the plant, never
+to the MCU.
 """
 
 from __future__ import annotations
@@ -26,13 +28,14 @@ import tty
 
 import numpy as np
 
-from delta4_env import kinematics
 from delta4_env.app.emulation.faults import FaultConfig, FaultInjector, FaultStats
 from delta4_env.app.emulation.mcu import IN_ALARM_1, IN_ENCODER_ERROR, IN_ESTOP, McuConfig, McuCore
 from delta4_env.app.emulation.mcu_select import make_mcu
+from delta4_env.app.emulation.plant import EmulatedPlant, EpisodeFilter, plant_report
 from delta4_env.backends.base import Backend
 from delta4_env.backends.serial.protocol import McuState
 from delta4_env.description import RobotDescription
+from delta4_env.plant_spec import PlantSpec
 
 MAX_CATCH_UP = 10  # periods run back to back when the emulator itself was descheduled
 
@@ -75,12 +78,18 @@ class Emulator:
         busy_poll: bool = False,
         mcu: str | McuCore = "python",
         count_instructions: bool = False,
+        spec: PlantSpec | None = None,
+        record: bool = False,
     ) -> None:
         self.backend = backend
         self.description = description
         self.config = config or McuConfig.from_description(
             description, backend.control_dt, watchdog_periods
         )
+        #: the robot behind the board; ``spec`` names it (None: ``backend`` as it is)
+        self.plant = EmulatedPlant(backend, description, self.config, spec, q0, record)
+        self.plant_report = plant_report(self.plant)  # (label, hash), HELLO_ACK's plant report
+        self._episodes = EpisodeFilter()
         self.dt = self.config.control_dt
         self._period_us = self.config.period_us
         self.injector = FaultInjector(faults)
@@ -93,15 +102,6 @@ class Emulator:
         )
         self._count = count_instructions and self.mcu.kind == "thumb"
         self._tick_instr_max: int | None = None
-        pose = np.asarray(description.home_pose, dtype=float)
-        q = kinematics.inverse(description, pose) if q0 is None else np.asarray(q0, dtype=float)
-        # One throw-away step first: a JIT-compiled plant pays its compile time now, not on the
-        # first tick (which would stall the emulated MCU for hundreds of ms).
-        backend.reset(q, np.zeros(4), pose)
-        backend.step(np.zeros(4))
-        backend.reset(q, np.zeros(4), pose)
-        self._pose = pose
-        self._braked = True
         self.inputs = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR/LF translation, before anyone opens it
@@ -191,21 +191,19 @@ class Emulator:
         """One period of the rig: plant step under the held torque (brakes when SON is off),
         encoder sample, the MCU's tick."""
         mcu = self.mcu
-        if mcu.servo_on:
-            try:
-                if self._braked:  # the brake held the robot still until now
-                    q, _ = self.backend.joint_state()
-                    pose, _ = kinematics.forward(self.description, q, self._pose)
-                    self.backend.reset(q, np.zeros(4), pose)
-                    self._braked = False
-                self.backend.step(np.asarray(mcu.torque, dtype=float))
+        plant = self.plant
+        servo = mcu.servo_on
+        try:
+            plant.advance(servo, mcu.torque)
+            if servo:
                 self._plant_steps += 1
-            except Exception:  # a diverged plant is a rig fault, not an emulator crash
-                self._send(mcu.plant_fault(now_us))
-        else:
-            self._braked = True
-        q, _ = self.backend.joint_state()
-        self._send(mcu.tick(now_us, self.config.timer_counts(q), self.inputs))
+        except Exception:  # a diverged plant is a rig fault, not an emulator crash
+            self._send(mcu.plant_fault(now_us))
+        out = mcu.tick(now_us, plant.timer_counts(), self.inputs)
+        if out:
+            frames = _split(out)
+            plant.saw_output(frames)
+            self._send_frames(frames)
         self._ticks += 1
         if self._last_tick_us is not None:
             late = ((now_us - self._last_tick_us) & 0xFFFFFFFF) - self._period_us
@@ -240,18 +238,24 @@ class Emulator:
                 return False
             raise
         if data:
-            data = self.injector.rx(data)
+            got = self.injector.rx(data)
+            got, episodes = self._episodes.take(got)
             with self._lock:
+                for frame in episodes:
+                    self.plant.begin_episode(frame)
                 now_us = self._now_us()
-                self._send(self.mcu.receive(data, now_us))
+                if got:
+                    self._send(self.mcu.receive(got, now_us))
                 self._after(now_us)
         return bool(data)
 
     def _send(self, data: bytes) -> None:
-        if not data:
-            return
+        if data:
+            self._send_frames(_split(data))
+
+    def _send_frames(self, frames: list[bytes]) -> None:
         now = self._clock()
-        for frame in _split(data):
+        for frame in frames:
             self._frames_tx += 1
             out = self.injector.tx(frame, now)
             if out:

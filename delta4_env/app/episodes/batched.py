@@ -30,6 +30,7 @@ from delta4_env import disturbances as dist_mod
 from delta4_env.actuators import DriveChain, actuate
 from delta4_env.app.episodes import single as episodes
 from delta4_env.app.episodes.scenarios import Scenario
+from delta4_env.plant_spec import episode_plant
 from delta4_env.safety import SafetyLimits
 from delta4_env.trajectories import joint_reference, resolve
 
@@ -152,9 +153,7 @@ def _prepare(scn: Scenario, desc: Any, ref: Any, dt: float) -> _Episode:
     dist = scn.disturbances()
     plant = dist_mod.make_plant(desc, dist)
     rng, _ = seeding.np_random(scn.episode_seed)
-    if dist.ripple_phase is None and any(plant.ripple_amplitude):
-        phases = tuple(rng.uniform(0.0, 2.0 * math.pi, 4).tolist())
-        plant = dataclasses.replace(plant, ripple_phase=phases)
+    plant = episode_plant(plant, dist, rng)
     pose0 = ref.x[0]
     if plant.description is not desc:
         pose0, _ = kinematics.forward(plant.description, ref.q[0], pose0)
