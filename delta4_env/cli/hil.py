@@ -4,6 +4,10 @@ The first stdout line is ``device: PATH``; point a host at it, e.g.
 ``delta4 evaluate --backend serial:PATH`` or ``SerialBackend.from_port(PATH)``. ``--mcu``
 chooses the MCU: ``python`` (the reference state machine), ``c`` (the C firmware, host build)
 or ``thumb`` (the Cortex-M4F build of the same C under Unicorn, instruction by instruction).
+The plant is named as ``delta4 evaluate`` names it: ``--disturbance`` (a preset or a rig file,
+default ``paper-rig``, evaluate's default), ``--payload``, ``--fault``, and the episode seed
+(``--seed``: the plant's draws until a host sends an episode's own, docs/protocol.md section
+17). The MCU reports that plant in its HELLO_ACK, and a serial run is labelled with it.
 Serves until SIGINT or SIGTERM, then exits 0 after printing the emulator's counters on stderr.
 """
 
@@ -21,6 +25,7 @@ from delta4_env import description as description_mod
 from delta4_env.app.emulation.mcu_select import MCU_KINDS
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.description import RobotDescription
+from delta4_env.plant_spec import PlantSpec
 
 TOY_PLANT = "integrator"  # a four-joint double integrator (delta4_env.app.emulation.toy_plant)
 
@@ -43,32 +48,34 @@ def plants() -> tuple[str, ...]:
 CONTROL_DT_RANGE = (1e-4, 0.1)  # s: what an MCU tick can be
 
 
-def make_plant_config(
-    disturbance: str | None, nominal: RobotDescription | None = None
-) -> PlantConfig:
-    """The robot behind the emulator: the description, or a disturbance preset's plant."""
-    nominal = nominal or description_mod.load()
-    if not disturbance:
-        return PlantConfig(description=nominal)
+def make_plant_spec(
+    disturbance: str | None,
+    payload: float | None = None,
+    fault: str | None = None,
+    nominal: RobotDescription | None = None,
+) -> PlantSpec:
+    """The robot behind the emulator, named as ``delta4 evaluate`` names it (errors name the
+    option)."""
+    from delta4_env.app.emulation.plant import check_emulable
+    from delta4_env.checks import check_number
+    from delta4_env.disturbances import DEFAULT_PRESET, parse_fault
+
+    if payload is not None:
+        check_number(payload, "--payload", 0.0, 5.0, unit="kg")
+    if fault is not None:
+        try:
+            parse_fault(fault)
+        except ValueError as exc:
+            raise ValueError(f"--fault: {exc}") from None
     try:
-        from delta4_env.disturbances import make_plant
-    except ImportError as exc:
-        raise ValueError(f"disturbance presets are not available in this build ({exc})") from None
-    try:
-        return make_plant(nominal, disturbance)
+        spec = PlantSpec(disturbance or DEFAULT_PRESET, payload or 0.0, fault, nominal)
     except ValueError as exc:
         raise ValueError(f"--disturbance: {exc}") from None
-
-
-def encoder_counts_per_rev(disturbance: str | None) -> int | None:
-    """The MCU's encoder timers per revolution under a preset's sensor model (None: the wire
-    resolution): the rig's own sensors, since a real backend gets no simulated sensor model."""
-    if not disturbance:
-        return None
-    from delta4_env.disturbances import preset
-
-    dist = preset(disturbance)
-    return dist.encoder_counts_per_rev if dist.quantize_encoder else None
+    try:
+        check_emulable(spec.disturbances())
+    except ValueError as exc:
+        raise ValueError(f"--disturbance {spec.disturbance}: {exc}") from None
+    return spec
 
 
 def make_emulator_backend(name: str, plant: PlantConfig, control_dt: float) -> Backend:
@@ -157,7 +164,22 @@ def add_parser(subparsers: Any) -> None:
         "--disturbance",
         default=None,
         metavar="PRESET",
-        help="plant disturbance preset; its sensor model becomes the MCU's encoders",
+        help="the plant, as delta4 evaluate takes it: a disturbance preset or a rig file "
+        "(default paper-rig); its sensor model becomes the MCU's encoders",
+    )
+    p.add_argument(
+        "--payload",
+        type=float,
+        default=None,
+        metavar="KG",
+        help="tool mass at the platform centre, kg, added to the preset's (default: none)",
+    )
+    p.add_argument(
+        "--fault",
+        default=None,
+        metavar="J:SCALE@T",
+        help="actuator fault: joint J (1-4) delivers SCALE x its command from T s into each "
+        "episode, e.g. 2:0.5@2",
     )
     add_description_argument(p)
     p.add_argument(
@@ -191,7 +213,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--control-dt", type=_seconds, default=1e-3, metavar="S", help="control period (s)"
     )
-    p.add_argument("--seed", type=_seed, default=0, help="fault injection seed")
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        default=0,
+        help="episode seed of the plant's draws until a host sends its episode's (default 0)",
+    )
+    p.add_argument("--link-seed", type=_seed, default=0, help="seed of the link faults (default 0)")
     p.add_argument(
         "--busy-poll",
         action="store_true",
@@ -208,7 +236,8 @@ def add_parser(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from delta4_env.app.emulation.emulator import Emulator
     from delta4_env.app.emulation.faults import FaultConfig
-    from delta4_env.app.emulation.mcu import McuConfig
+    from delta4_env.app.emulation.plant import emulated_config
+    from delta4_env.backends.serial.episode import EpisodeFrame
 
     if args.count_instructions and args.mcu != "thumb":
         raise ValueError("--count-instructions needs --mcu thumb")
@@ -216,30 +245,37 @@ def run(args: argparse.Namespace) -> int:
         drop_bytes=args.drop_bytes,
         corrupt_frames=args.corrupt_frames,
         latency_s=args.latency_ms * 1e-3,
-        seed=args.seed,
+        seed=args.link_seed,
     )
     nominal = description_mod.load(args.description) if args.description else None
-    plant = make_plant_config(args.disturbance, nominal)
-    config = McuConfig.from_description(
-        plant.description,
-        args.control_dt,
-        args.watchdog_periods,
-        timer_counts_per_rev=encoder_counts_per_rev(args.disturbance),
-    )
+    if args.backend == TOY_PLANT:
+        named = [o for o in ("disturbance", "payload", "fault") if getattr(args, o) is not None]
+        if named:
+            raise ValueError(f"--{named[0]}: the {TOY_PLANT} toy plant takes no plant options")
+        spec = None
+        plant = PlantConfig(nominal or description_mod.load())
+    else:
+        spec = make_plant_spec(args.disturbance, args.payload, args.fault, nominal)
+        plant = spec.plant()
+    description = plant.description  # the truth (model errors, payload applied)
+    config = emulated_config(description, spec, args.control_dt, args.watchdog_periods)
     backend = make_emulator_backend(args.backend, plant, args.control_dt)
     try:
         emu = Emulator(
             backend,
-            plant.description,
+            description,
             faults=faults,
             config=config,
             busy_poll=args.busy_poll,
             mcu=args.mcu,
             count_instructions=args.count_instructions,
+            spec=spec,
         )
+        emu.plant.begin_episode(EpisodeFrame(args.seed))
     except BaseException:
         backend.close()
         raise
+    label, plant_hash = emu.plant_report
     stop = threading.Event()
 
     def _on_signal(signum: int, frame: object) -> None:
@@ -249,8 +285,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(f"device: {emu.device}", flush=True)
         print(
-            f"delta4 hil: serving the {args.mcu} MCU ({args.backend} plant, watchdog "
-            f"{args.watchdog_periods} x {args.control_dt * 1e3:g} ms); Ctrl-C to stop",
+            f"delta4 hil: serving the {args.mcu} MCU ({label!r} on {args.backend}, plant hash "
+            f"0x{plant_hash:08x}, watchdog {args.watchdog_periods} x "
+            f"{args.control_dt * 1e3:g} ms); Ctrl-C to stop",
             file=sys.stderr,
             flush=True,
         )
