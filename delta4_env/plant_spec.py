@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from delta4_env import disturbances as dist_mod
+from delta4_env import presets
 from delta4_env.backends.base import PlantConfig
 from delta4_env.description import RobotDescription
 
@@ -59,7 +60,7 @@ class PlantSpec:
     ``payload`` kg added at the platform, an actuator ``fault`` ``J:SCALE@T``, the robot
     ``description`` (None: the shipped one)."""
 
-    disturbance: str = dist_mod.DEFAULT_PRESET
+    disturbance: str = presets.DEFAULT_PRESET
     payload: float = 0.0
     fault: str | None = None
     description: RobotDescription | None = None
@@ -76,7 +77,7 @@ class PlantSpec:
             raise ValueError(f"payload must be a mass in kg within 0..5, got {p!r}")
         if self.fault is not None:
             dist_mod.parse_fault(self.fault)
-        dist_mod.preset(self.disturbance)  # an unknown preset or a bad rig file: now
+        presets.preset(self.disturbance)  # an unknown preset or a bad rig file: now
 
     @property
     def is_rig_file(self) -> bool:
@@ -89,7 +90,7 @@ class PlantSpec:
 
     def disturbances(self) -> dist_mod.Disturbances:
         """The disturbance set, as the env builds it: the preset, its fault or ours, payload."""
-        base = dist_mod.preset(self.disturbance)
+        base = presets.preset(self.disturbance)
         dist = base.with_fault(self.fault if self.fault is not None else base.fault)
         return dist.with_payload(self.payload) if self.payload else dist
 

@@ -58,7 +58,8 @@ def make_plant_spec(
     option)."""
     from delta4_env.app.emulation.plant import check_emulable
     from delta4_env.checks import check_number
-    from delta4_env.disturbances import DEFAULT_PRESET, parse_fault
+    from delta4_env.disturbances import parse_fault
+    from delta4_env.presets import DEFAULT_PRESET
 
     if payload is not None:
         check_number(payload, "--payload", 0.0, 5.0, unit="kg")
