@@ -48,6 +48,7 @@ from delta4_env.plant_spec import episode_plant
 from delta4_env.safety import SafetyLimits
 from delta4_env.tasks import DEFAULT_TASK, Task, make_task
 from delta4_env.tasks.track import RewardWeights
+from delta4_env.timing_model import DEFAULT_TIMING, StateDelay, TimingModel, errors_at, timing_model
 from delta4_env.trajectories import JointReference, Trajectory
 
 RENDER_FPS = 30.0  # frames per second of delta4's own video recorder (delta4_env.video)
@@ -73,6 +74,7 @@ class Delta4Env(CopyByReplay, gym.Env):
         render_mode: str | None = None,
         render_size: tuple[int, int] = (480, 360),
         backend_options: dict[str, Any] | None = None,
+        timing: str | TimingModel = DEFAULT_TIMING,
         **task_options: Any,
     ) -> None:
         super().__init__()
@@ -90,6 +92,7 @@ class Delta4Env(CopyByReplay, gym.Env):
             "render_mode": render_mode,
             "render_size": render_size,
             "backend_options": backend_options,
+            "timing": timing,
             **task_options,
         }
         self._episode: dict[str, Any] | None = None  # how the current episode was reset
@@ -146,6 +149,13 @@ class Delta4Env(CopyByReplay, gym.Env):
         self._sensors = dist_mod.SensorModel(self.description, self.disturbances)
         if not own:
             self._sensors = dist_mod.SensorModel.none()
+        self.timing = timing_model(timing)
+        if self.timing.state_delay and not own:
+            raise ValueError(
+                f"timing {self.timing.name!r} is a simulation of the link: a real robot "
+                "(the serial backend) brings its own timing; use timing='ideal'"
+            )
+        self._delay = StateDelay(self.timing.state_delay)  # timing_model: the state's age
         self.observation_space = observation.space(self.description)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._obs_bounds = np.stack((self.observation_space.low, self.observation_space.high))
@@ -228,6 +238,7 @@ class Delta4Env(CopyByReplay, gym.Env):
         self._ended = False
         self._drive.reset()
         q, dq = self.backend.joint_state()
+        self._delay.reset(q, dq)
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, _, _, _, self._q_meas, self._dq_meas, _, _ = sense(
             q,
@@ -286,6 +297,8 @@ class Delta4Env(CopyByReplay, gym.Env):
         k = self._k = self._k + 1
         self._t = t = k * self.dt
         q, dq = backend.joint_state()
+        if self._delay:  # timing_model: the policy acts on an older state
+            q, dq = self._delay(q, dq)
         closure = backend.closure_error()
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, e2, eps2, a2, q_meas, dq_meas, code, joint = sense(
@@ -301,6 +314,9 @@ class Delta4Env(CopyByReplay, gym.Env):
             clipped,
         )
         self._q_meas, self._dq_meas = q_meas, dq_meas
+        lag = self._delay.periods or backend.state_delay
+        if lag:  # a delayed state is scored at its own instant (timing_model)
+            e, eps, e2, eps2 = errors_at(self._ref_block[k - lag, :4], q)
         reward, terms = self.task.reward(k, e2, eps2, a2, backend)
         info: dict[str, Any] = {
             "t": t,

@@ -212,6 +212,10 @@ class Backend(abc.ABC):
     argument: ClassVar[str | None] = None
     #: How the spec is written in help texts, e.g. "serial:PORT" (default: the name).
     usage: ClassVar[str | None] = None
+    #: Control periods by which the state after ``step(tau_k)`` lags the simulators' x(t_{k+1}):
+    #: 1 for a law on the host over the serial protocol (the encoders of the tick before tau_k
+    #: acts, docs/protocol.md section 7). The env scores each state at its own instant.
+    state_delay: int = 0
 
     def __init__(
         self,

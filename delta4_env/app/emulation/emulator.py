@@ -242,11 +242,13 @@ class Emulator:
             got, episodes = self._episodes.take(got)
             with self._lock:
                 for frame in episodes:
-                    self.plant.begin_episode(frame)
+                    self.plant.begin_episode(frame, self.mcu.status().torque_commands)
                 now_us = self._now_us()
                 if got:
                     self._send(self.mcu.receive(got, now_us))
                 self._after(now_us)
+                if self.plant.held:
+                    self.plant.commands(self.mcu.status().torque_commands)
         return bool(data)
 
     def _send(self, data: bytes) -> None:

@@ -32,6 +32,8 @@ from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.backends.serial.episode import (
     FRAME_SIZE,
     PREFIX,
+    START_LATER,
+    START_NOW,
     EpisodeFrame,
     parse_at,
 )
@@ -138,8 +140,12 @@ class EmulatedPlant:
         backend.reset(q, np.zeros(4), pose)
         backend.step(np.zeros(4))
         backend.reset(q, np.zeros(4), pose)
+        self._q0, self._pose0 = q, pose
         self._pose = pose
         self._braked = True
+        #: held still (not integrated) from a RESTART until the MCU's first command
+        self.held = False
+        self._commands_mark = 0
         self.steps = 0
         self.rng = np.random.default_rng()
         self.seed: int | None = None
@@ -154,6 +160,8 @@ class EmulatedPlant:
         """One period under the MCU's output ``torque`` (N*m); while the servo-on lines are off
         the brakes hold the robot (it does not move, its velocity is zero). Raises whatever
         the physics raises (the emulator reports it as a PLANT fault)."""
+        if self.held:
+            return
         if not servo_on:
             self._braked = True
             return
@@ -193,23 +201,38 @@ class EmulatedPlant:
         self.backend.reset(q, dq, pose, plant=plant)
 
     # ---- episodes ---------------------------------------------------------------------------
-    def begin_episode(self, frame: EpisodeFrame) -> None:
+    def begin_episode(self, frame: EpisodeFrame, torque_commands: int = 0) -> None:
         """An EPISODE frame: draw the episode's plant from its seed (at once: the robot meets
-        its ripple during the approach too) and start the episode's clock, now or at the
-        on-board run tick the frame names (:meth:`saw_output`)."""
+        its ripple during the approach too); on RESTART go back to the power-on state and hold
+        there until the MCU applies a command (``torque_commands``: its count of fresh TORQUEs
+        now; :meth:`commands`, :meth:`saw_output`); start the episode's clock now, later, or at
+        the on-board run tick the frame names."""
         self.seed = frame.seed
         self.rng = np.random.default_rng(frame.seed)
         plant = episode_plant(self.template, self.dist, self.rng)
-        if plant != self.backend.plant:
+        if frame.restart:
+            self.backend.reset(self._q0, np.zeros(4), self._pose0, plant=plant)
+            self._pose = self._pose0
+            self._braked = True
+            self.held = True
+            self._commands_mark = torque_commands
+        elif plant != self.backend.plant:
             _, dq = self.backend.joint_state()
             self._place(np.zeros(4) if self._braked else dq, plant)
         self.episodes += 1
         self.episode_step = None
+        self._start_tick = None
         self._truth = []
-        if frame.starts_now:
+        if frame.start_tick == START_NOW:
             self._start()
-        else:
+        elif frame.start_tick != START_LATER:
             self._start_tick = frame.start_tick
+
+    def commands(self, torque_commands: int) -> None:
+        """The MCU's count of fresh TORQUEs after a frame: the first one after a RESTART ends
+        the hold (it acts from the next period on)."""
+        if self.held and torque_commands != self._commands_mark:
+            self.held = False
 
     def _start(self) -> None:
         self._start_tick = None
@@ -223,11 +246,13 @@ class EmulatedPlant:
         """The MCU's frames of this tick: a REPORT of the awaited run tick starts the episode
         (its torque acts from the next period on, as the simulation's first step)."""
         want = self._start_tick
-        if want is None:
+        if want is None and not self.held:
             return
         for f in frames:
             if len(f) > _REPORT_TICK + 4 and f[3] == REPORT_TYPE:
                 tick = int.from_bytes(f[_REPORT_TICK : _REPORT_TICK + 4], "little")
+                if tick == 0:
+                    self.held = False  # the run's first torque acts from the next period
                 if tick == want:
                     self._start()
                     return

@@ -1,4 +1,11 @@
-"""Bringing a real robot to an episode's start: it cannot be placed there (docs/protocol.md 11)."""
+"""Bringing a real robot to an episode's start: it cannot be placed there (docs/protocol.md 11).
+
+A simulated episode starts on its reference, q_d(0) with q_d_dot(0), often moving (the circle
+does). A rig gets there the way a machine joins a moving path: a minimum-jerk move to a pose at
+rest (:func:`approach`, :func:`approach_reference`), then a *lead-in* (:func:`lead_in`), a
+quintic in joint space from rest to q_d(0), q_d_dot(0), q_d_ddot(0) at the episode's first tick,
+so the episode's law takes over on the reference and at its speed, as in the simulation.
+"""
 
 from __future__ import annotations
 
@@ -29,11 +36,18 @@ def warm_up() -> None:
     JointPD(dt=1e-3, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01).torque(zero, zero, zero, zero)
 
 
-def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: float = 0.5) -> None:
+def approach(
+    robot: _Steppable,
+    q_target: np.ndarray,
+    speed: float,
+    settle: float = 0.5,
+    then: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
     """Move the joints to ``q_target`` under closed-loop joint PID at ``speed`` rad/s.
 
-    A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
-    every command goes through ``robot.step`` (safety layer, timing, watchdog).
+    A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding,
+    then the samples ``then`` = (q, dq) (n, 4) if given (a :func:`lead_in`); every command goes
+    through ``robot.step`` (safety layer, timing, watchdog).
     """
     q_target = np.asarray(q_target, dtype=float)
     if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
@@ -51,6 +65,10 @@ def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: floa
         blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
         q, dq = robot.joint_state()
         robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still))
+    if then is not None:
+        for q_ref, dq_ref in zip(*then, strict=True):
+            q, dq = robot.joint_state()
+            robot.step(law.torque(q, dq, q_ref, dq_ref))
 
 
 def approach_reference(
@@ -69,3 +87,38 @@ def approach_reference(
     inside = (t < duration)[:, None]
     gap = (q1 - q0)[None, :]
     return q0 + blend * gap, dblend * gap * inside, ddblend * gap * inside
+
+
+#: Seconds of the lead-in: long enough that the law's transients from the hold at rest (the
+#: friction and encoder dead band) have died out while moving, before the episode's first tick.
+LEAD_IN = 1.0
+
+
+def lead_in(
+    q0: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray, dt: float, duration: float = LEAD_IN
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, dq, ddq) samples at 0, dt, ... of a quintic from rest at ``lead_in_start`` to
+    (q0, dq0, ddq0) ``duration`` s later, the time of the episode's first sample (not
+    included). Zero velocity at q0: an empty lead-in (the hold at rest is the start)."""
+    q0, v, a = (np.asarray(x, dtype=float) for x in (q0, dq0, ddq0))
+    n = round(duration / dt)
+    if not np.any(v) or n < 1:
+        return np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 4))
+    T = n * dt
+    start = lead_in_start(q0, v, a, T)
+    # p(t) = start + c3 t^3 + c4 t^4 + c5 t^5: rest at 0, (q0, v, a) at T
+    m = np.array(
+        [[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]]
+    )
+    c = np.linalg.solve(m, np.stack([q0 - start, v, a]))  # (3, 4)
+    t = (np.arange(n) * dt)[:, None]
+    q = start + c[0] * t**3 + c[1] * t**4 + c[2] * t**5
+    dq = 3 * c[0] * t**2 + 4 * c[1] * t**3 + 5 * c[2] * t**4
+    ddq = 6 * c[0] * t + 12 * c[1] * t**2 + 20 * c[2] * t**3
+    return q, dq, ddq
+
+
+def lead_in_start(q0: np.ndarray, v: np.ndarray, a: np.ndarray, duration: float) -> np.ndarray:
+    """Where a lead-in of ``duration`` s to (q0, v, a) starts at rest: q0 - v T / 2 + a T^2 / 12
+    (for a = 0 the velocity rises as a symmetric smooth step)."""
+    return q0 - v * duration / 2.0 + a * duration**2 / 12.0

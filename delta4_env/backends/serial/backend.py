@@ -43,6 +43,7 @@ from delta4_env.backends.serial.diagnostics import (
     StepMonitor,
     stop_cause,
 )
+from delta4_env.backends.serial.episode import EpisodeStart, McuPlant, plant_of
 from delta4_env.backends.serial.link import LinkError
 from delta4_env.backends.serial.onboard import OnboardRun, OnboardSteps
 from delta4_env.backends.serial.protocol import (
@@ -78,7 +79,7 @@ def _watchdog_only(exc: McuStoppedError) -> bool:
     return bool(exc.flags & Fault.WATCHDOG) and not exc.flags & LATCHED_FAULTS & ~Fault.WATCHDOG
 
 
-class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
+class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend):
     """The real rig (or its emulator) behind a serial port. Not thread-safe."""
 
     name = "serial"
@@ -132,6 +133,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
         self.info: McuInfo | None = None
+        #: the plant the MCU reported at the handshake (None: a protocol without the report)
+        self.mcu_plant: McuPlant | None = None
         self.last_error: str | None = None
         self.stop_reason: str | None = None
         self.safety_flags = 0
@@ -198,6 +201,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self.info = self._ch.handshake(
             round(self.control_dt * 1e6), self.description.encoder_bits, self.handshake_timeout
         )
+        self.mcu_plant = plant_of(self.info) or self.mcu_plant
 
     def activate(self) -> None:
         """Enable the drives: INACTIVE -> ACTIVE. Refused while an e-stop is latched.
@@ -318,15 +322,24 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             self.clear_estop()  # the operator said the rig is safe (--clear-estop), once
             self._clear_estop_at_reset = False
             st = self._poll()
+        moves = self.reset_tolerance is not None and self.approach_speed is not None
+        if moves and self._restart_plant(episode.seed):  # an emulated plant: its power-on pose
+            st = self._poll()
+        led = False  # the robot joined the episode's start moving (a lead-in): keep going
         if self.reset_tolerance is not None:
             q = np.asarray(q, dtype=float)
             gap = np.abs(self._q - q)
-            if np.any(gap > self.reset_tolerance) and self.approach_speed is not None:
+            lead = self._lead_in(episode) if self.approach_speed is not None else None
+            if self.approach_speed is not None and (lead or np.any(gap > self.reset_tolerance)):
                 if was_active and st.mcu_state != McuState.ENABLED:
                     self._state = Lifecycle.INACTIVE
                 if self._state != Lifecycle.ACTIVE:
                     self.activate()
-                self.approach(q)
+                if lead:
+                    self.approach(lead[0][0], then=(lead[0], lead[1]))
+                    led = True
+                else:
+                    self.approach(q)
                 gap = np.abs(self._q - q)
             if np.any(gap > self.reset_tolerance):
                 if was_active:
@@ -338,11 +351,13 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                     f"{math.degrees(self.reset_tolerance):.2f} deg): move the robot there first, "
                     "or pass reset_tolerance=None"
                 )
-        if was_active and st.mcu_state != McuState.ENABLED:
-            self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
-        self.activate()
-        self.clock.restart()
-        self._last_send = None
+        if not led:
+            if was_active and st.mcu_state != McuState.ENABLED:
+                self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
+            self.activate()
+            self.clock.restart()
+            self._last_send = None
+        self._episode_frame(episode.seed)  # the episode's first period begins with the next tick
 
     def _reset_onboard(self, episode: Episode) -> None:
         """Reset with the law on the MCU: enable, then one run whose reference is the move to
@@ -355,15 +370,23 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP:
             self.clear_estop()
             self._clear_estop_at_reset = False
+        if self.reset_tolerance is not None and self._restart_plant(episode.seed):
+            st = self._poll()  # an emulated plant: at its power-on pose, held until the run
         if self._state == Lifecycle.ACTIVE and st.mcu_state != McuState.ENABLED:
             self._state = Lifecycle.INACTIVE
         self.activate()
-        q0 = np.asarray(episode.reference.q[0], dtype=float)
+        ref = episode.reference
+        q0 = np.asarray(ref.q[0], dtype=float)
         speed = self.approach_speed or 0.3
-        moves = approach_reference(self._ch.q.copy(), q0, self.control_dt, speed)
+        lead = self._lead_in(episode)
+        target = q0 if lead is None else lead[0][0]
+        moves = approach_reference(self._ch.q.copy(), target, self.control_dt, speed)
+        if lead is not None:  # then onto the moving start, under the law, on the MCU's clock
+            moves = tuple(np.concatenate([m, x]) for m, x in zip(moves, lead, strict=True))
+        self._episode_frame(episode.seed, len(moves[0]))  # the episode begins at that run tick
         try:
             try:
-                self._report(run.start(episode.reference, self._retry, approach=moves))
+                self._report(run.start(ref, self._retry, approach=moves))
             except BackendError:
                 ch = self._ch
                 if ch.mcu_state == McuState.ENABLED:
@@ -383,9 +406,15 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                 f"{np.degrees(gap).round(2).tolist()} deg)"
             )
 
-    def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
+    def approach(
+        self,
+        q_target: np.ndarray,
+        settle: float = 0.5,
+        then: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``
-        (:func:`.approach.approach`): how a real rig reaches an episode's start.
+        (:func:`.approach.approach`), then the samples ``then`` (a lead-in): how a real rig
+        reaches an episode's start.
 
         A move stopped by the torque watchdog alone (the host stalled: the MCU zeroed the
         torque and the brakes hold the robot where it is) is re-enabled and restarted from
@@ -395,7 +424,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         for attempt in range(1, APPROACH_ATTEMPTS + 1):
             self._approaching = True
             try:
-                approach(self, q_target, self.approach_speed or 0.3, settle)
+                approach(self, q_target, self.approach_speed or 0.3, settle, then)
                 return
             except McuStoppedError as exc:
                 if not _watchdog_only(exc) or attempt == APPROACH_ATTEMPTS:

@@ -1,0 +1,199 @@
+#!/usr/bin/env python
+"""Simulation against the rig in software: the same plant through ``delta4 hil`` and in the env.
+
+For each MCU (python, c, thumb), law placement (on the MCU, on the host) and plant
+(``paper-rig``, ``none``): ``delta4 hil --mcu M --disturbance P`` in a subprocess (a pty, as a
+user runs it), one episode of ``--controller`` on ``--trajectory`` for ``--duration`` s, seed
+``--seed``, through the serial backend; and the same episode in simulation: the law on the MCU
+against the ``ideal`` timing, the law on the host against the ``serial`` timing model (and the
+``ideal`` one, the cost of the host's loop). Prints (or writes, ``--out FILE.json``) one row
+per case: tracking and sync RMSE (deg, means over joints and pairs) of both and their ratios.
+
+    python scripts/hil_agreement.py --json                       # the 12 rows of issue 20
+    python scripts/hil_agreement.py --mcu c --law mcu --plant paper-rig --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+import baselines
+from delta4_env.backends.serial.episode import McuPlant
+from delta4_env.backends.serial.onboard import on_mcu_policy
+from delta4_env.backends.serial.protocol import PROTOCOL_VERSION
+from delta4_env.env import Delta4TrackEnv
+from delta4_env.evaluation import run_episode
+
+MCUS = ("python", "c", "thumb")
+LAWS = ("mcu", "host")
+PLANTS = ("paper-rig", "none")
+
+
+def spawn_hil(options: list[str]) -> tuple[subprocess.Popen, str]:
+    """``delta4 hil OPTIONS`` in a subprocess; (the process, its device path)."""
+    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", *options]
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    line = proc.stdout.readline() if proc.stdout else ""
+    if not line.startswith("device: "):
+        proc.kill()
+        raise SystemExit(f"hil_agreement: the emulator did not start (got {line!r})")
+    return proc, line.split(": ", 1)[1].strip()
+
+
+def episode(env: Delta4TrackEnv, controller: str, seed: int, on_mcu: bool) -> dict[str, Any]:
+    policy = baselines.make_from_spec(controller, env.dt, env.description, None)
+    if on_mcu:
+        policy = on_mcu_policy(policy, env.backend)
+    r = run_episode(env, policy, seed=seed)
+    out = {
+        "tracking_deg": r.mean_tracking_deg,
+        "sync_deg": r.mean_sync_deg,
+        "steps": r.steps,
+        "terminated": r.terminated,
+        "termination_reason": r.termination_reason,
+    }
+    link = env.backend.diagnostics()
+    if link:
+        out["link"] = link
+    return out
+
+
+def simulate(args: argparse.Namespace, plant: str, timing: str) -> dict[str, Any]:
+    env = Delta4TrackEnv(
+        trajectory=args.trajectory, duration=args.duration, disturbance=plant, timing=timing
+    )
+    try:
+        return episode(env, args.controller, args.seed, False)
+    finally:
+        env.close()
+
+
+def on_hil(args: argparse.Namespace, mcu: str, law: str, plant: str) -> dict[str, Any]:
+    options = ["--mcu", mcu, "--disturbance", plant, "--seed", str(args.seed)]
+    proc, device = spawn_hil([*options, "--watchdog-periods", str(args.watchdog_periods)])
+    try:
+        env = Delta4TrackEnv(
+            trajectory=args.trajectory,
+            duration=args.duration,
+            disturbance=plant,
+            backend=f"serial:{device}",
+        )
+        if PROTOCOL_VERSION < 4:  # no plant report in HELLO_ACK yet: the emulator's, by hand
+            env.backend.mcu_plant = McuPlant(True, plant, 0)
+        try:
+            return episode(env, args.controller, args.seed, law == "mcu")
+        finally:
+            env.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def ratio(a: float, b: float) -> float:
+    return float(a / b) if b else float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--mcu", nargs="+", default=list(MCUS), choices=MCUS)
+    ap.add_argument("--law", nargs="+", default=list(LAWS), choices=LAWS)
+    ap.add_argument("--plant", nargs="+", default=list(PLANTS))
+    ap.add_argument("--controller", default="ssmc")
+    ap.add_argument("--trajectory", default="circle")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=1, help="hil runs per case (the spread)")
+    ap.add_argument(
+        "--watchdog-periods",
+        type=int,
+        default=50,
+        help="the emulated MCU's torque watchdog (default 50: a shared machine's host stalls "
+        "must not end a measurement; the figures do not depend on it unless it trips)",
+    )
+    ap.add_argument("--json", action="store_true", help="print the rows as one JSON object")
+    ap.add_argument("--out", default=None, metavar="FILE.json", help="also write them here")
+    args = ap.parse_args()
+
+    sims: dict[tuple[str, str], dict[str, Any]] = {}
+    rows = []
+    for plant in args.plant:
+        for law in args.law:
+            timing = "ideal" if law == "mcu" else "serial"
+            for t in {timing, "ideal"}:
+                if (plant, t) not in sims:
+                    sims[plant, t] = simulate(args, plant, t)
+            sim = sims[plant, timing]
+            for mcu in args.mcu:
+                runs = [on_hil(args, mcu, law, plant) for _ in range(args.repeat)]
+                hil = runs[0]
+                row = {
+                    "mcu": mcu,
+                    "law": law,
+                    "plant": plant,
+                    "timing": timing,
+                    "sim_tracking_deg": sim["tracking_deg"],
+                    "sim_sync_deg": sim["sync_deg"],
+                    "sim_ideal_tracking_deg": sims[plant, "ideal"]["tracking_deg"],
+                    "sim_ideal_sync_deg": sims[plant, "ideal"]["sync_deg"],
+                    "hil_tracking_deg": hil["tracking_deg"],
+                    "hil_sync_deg": hil["sync_deg"],
+                    "tracking_ratio": ratio(hil["tracking_deg"], sim["tracking_deg"]),
+                    "sync_ratio": ratio(hil["sync_deg"], sim["sync_deg"]),
+                    "hil_runs": [(r["tracking_deg"], r["sync_deg"]) for r in runs],
+                    "hil_terminated": any(r["terminated"] for r in runs),
+                    "hil_link": hil.get("link"),
+                }
+                rows.append(row)
+                if not args.json:
+                    print(
+                        f"{mcu:6s} law on {law:4s} {plant:10s} sim({timing}) "
+                        f"{row['sim_tracking_deg']:.4f} / {row['sim_sync_deg']:.4f}   hil "
+                        f"{row['hil_tracking_deg']:.4f} / {row['hil_sync_deg']:.4f}   ratio "
+                        f"{row['tracking_ratio']:.4f} / {row['sync_ratio']:.4f}"
+                        + (
+                            "   runs " + " ".join(f"{a:.4f}/{b:.4f}" for a, b in row["hil_runs"])
+                            if args.repeat > 1
+                            else ""
+                        ),
+                        flush=True,
+                    )
+    record = {
+        "controller": args.controller,
+        "trajectory": args.trajectory,
+        "duration_s": args.duration,
+        "seed": args.seed,
+        "load": os.getloadavg(),
+        "when": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "rows": rows,
+    }
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(record, f, indent=1, default=_plain)
+    if args.json:
+        json.dump(record, sys.stdout, default=_plain)
+        sys.stdout.write("\n")
+    return 0
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(type(x).__name__)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
