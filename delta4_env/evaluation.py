@@ -5,7 +5,9 @@ A policy is anything with the stable-baselines3 predictor shape
 the classical controllers of :mod:`baselines` and the RL agents alike, so both are measured by
 the same code. RMSE is eq (37) over the whole run, in degrees (the unit of Tables 2 and 3):
 tracking per joint, synchronization per adjacent pair (1&2, 2&3, 3&4, 4&1; eps = H e, eq 7).
-Errors are taken from the true joint angles (the simulator's), not the measured ones.
+Errors are taken from the true joint angles (the simulator's), not the measured ones; the
+``measured_*`` figures are the same RMSEs from the env's sensor model (what a rig can score:
+its encoders; over the serial backend the two are the same).
 """
 
 from __future__ import annotations
@@ -95,10 +97,22 @@ class EpisodeResult:
     termination_reason: str | None
     wall_s: float
     trace: EpisodeTrace | None = None
+    #: the RMSEs on the measured angles (the sensor model's; None: the env gives none)
+    measured_tracking_rmse_deg: list[float] | None = None
+    measured_sync_rmse_deg: list[float] | None = None
 
     @property
     def mean_tracking_deg(self) -> float:
         return float(np.mean(self.tracking_rmse_deg))
+
+    @property
+    def mean_measured_tracking_deg(self) -> float:
+        """Tracking RMSE on the measured angles (the true one where there is none)."""
+        return float(np.mean(self.measured_tracking_rmse_deg or self.tracking_rmse_deg))
+
+    @property
+    def mean_measured_sync_deg(self) -> float:
+        return float(np.mean(self.measured_sync_rmse_deg or self.sync_rmse_deg))
 
     @property
     def mean_sync_deg(self) -> float:
@@ -136,6 +150,9 @@ def run_episode(
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
+    e_m = np.zeros((n, 4))
+    eps_m = np.zeros((n, 4))
+    measured = True
     actions = np.zeros((n, 4)) if record else None
     q_true = np.zeros((n, 4)) if record else None
     closure_max: float | None = None
@@ -155,6 +172,11 @@ def run_episode(
             break
         e[k] = info["tracking_error"]
         eps[k] = info["sync_error"]
+        if measured and "measured_tracking_error" in info:
+            e_m[k] = info["measured_tracking_error"]
+            eps_m[k] = info["measured_sync_error"]
+        else:
+            measured = False
         c = info.get("closure_error_m")
         if c is not None and math.isfinite(c):
             closure_max = c if closure_max is None else max(closure_max, c)
@@ -182,4 +204,10 @@ def run_episode(
         termination_reason=reason,
         wall_s=time.perf_counter() - start,
         trace=trace,
+        measured_tracking_rmse_deg=np.degrees(rmse(e_m[:steps])).tolist()
+        if measured and steps
+        else None,
+        measured_sync_rmse_deg=np.degrees(rmse(eps_m[:steps])).tolist()
+        if measured and steps
+        else None,
     )
