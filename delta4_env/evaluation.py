@@ -187,12 +187,19 @@ def run_episode(
         if terminated or truncated:
             reason = info.get("termination_reason")
             break
-    e, eps = e[:steps], eps[:steps]
+    # a lead-in (the task's lead_steps: the approach onto a moving start) is run, not scored
+    lead = min(int(getattr(getattr(base, "task", None), "lead_steps", 0) or 0), steps)
+    if lead:
+        e, eps, e_m, eps_m = (x[lead:steps] for x in (e, eps, e_m, eps_m))
+        steps -= lead
+    else:
+        e, eps = e[:steps], eps[:steps]
     trace = None
     if record:
         ref = base.reference
+        s = slice(lead + 1, lead + steps + 1)
         trace = EpisodeTrace(
-            ref.t[1 : steps + 1], ref.q[1 : steps + 1], q_true[:steps], e, eps, actions[:steps]
+            ref.t[s], ref.q[s], q_true[lead : lead + steps], e, eps, actions[lead : lead + steps]
         )
     return EpisodeResult(
         steps=steps,

@@ -309,3 +309,61 @@ def joint_reference(
     if not (np.all(np.isfinite(dq)) and np.all(np.isfinite(ddq))):
         raise UnreachablePoseError(f"trajectory {trajectory.name!r} passes through a singularity")
     return JointReference(t, x, q, dq, ddq)
+
+
+#: Seconds of the lead-in onto a moving start (:func:`lead_in`): long enough that a law's
+#: transients from the hold at rest (friction, the encoder dead band) have died out while
+#: moving, before the episode's first tick.
+LEAD_IN = 1.0
+
+
+def lead_in(
+    q0: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray, dt: float, duration: float = LEAD_IN
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, dq, ddq) samples at 0, dt, ... of a quintic from rest at :func:`lead_in_start` to
+    (q0, dq0, ddq0) ``duration`` s later, the time of the episode's first sample (not
+    included): how a rig joins a moving start. Zero velocity at q0: an empty lead-in (the hold
+    at rest is the start)."""
+    q0, v, a = (np.asarray(x, dtype=float) for x in (q0, dq0, ddq0))
+    n = round(duration / dt)
+    if not np.any(v) or n < 1:
+        return np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 4))
+    T = n * dt
+    start = lead_in_start(q0, v, a, T)
+    # p(t) = start + c3 t^3 + c4 t^4 + c5 t^5: rest at 0, (q0, v, a) at T
+    m = np.array(
+        [[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]]
+    )
+    c = np.linalg.solve(m, np.stack([q0 - start, v, a]))  # (3, 4)
+    t = (np.arange(n) * dt)[:, None]
+    q = start + c[0] * t**3 + c[1] * t**4 + c[2] * t**5
+    dq = 3 * c[0] * t**2 + 4 * c[1] * t**3 + 5 * c[2] * t**4
+    ddq = 6 * c[0] * t + 12 * c[1] * t**2 + 20 * c[2] * t**3
+    return q, dq, ddq
+
+
+def lead_in_start(q0: np.ndarray, v: np.ndarray, a: np.ndarray, duration: float) -> np.ndarray:
+    """Where a lead-in of ``duration`` s to (q0, v, a) starts at rest: q0 - v T / 2 + a T^2 / 12
+    (for a = 0 the velocity rises as a symmetric smooth step)."""
+    return q0 - v * duration / 2.0 + a * duration**2 / 12.0
+
+
+def with_lead_in(
+    desc: RobotDescription, ref: JointReference, dt: float, duration: float = LEAD_IN
+) -> tuple[JointReference, int]:
+    """``ref`` preceded by its :func:`lead_in` (poses by forward kinematics), and the number of
+    lead-in samples (the index of ``ref``'s first sample in the result; 0: ``ref`` starts at
+    rest and is returned as it is). The simulation that starts where a rig's approach ends."""
+    q, dq, ddq = lead_in(ref.q[0], ref.dq[0], ref.ddq[0], dt, duration)
+    n = len(q)
+    if n == 0:
+        return ref, 0
+    x = np.empty((n, 4))
+    guess = ref.x[0]
+    for i in range(n - 1, -1, -1):  # backwards from the start pose: each guess is close
+        guess, _ = kinematics.forward(desc, q[i], guess)
+        x[i] = guess
+    t = np.arange(n + len(ref.t)) * dt
+    cat = np.concatenate
+    return JointReference(t, cat([x, ref.x]), cat([q, ref.q]), cat([dq, ref.dq]), cat([ddq, ref.ddq])), n
+

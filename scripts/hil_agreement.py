@@ -26,11 +26,14 @@ from typing import Any
 import numpy as np
 
 import baselines
+from delta4_env import presets
+from delta4_env.app.emulation.plant import emulated_sensors
 from delta4_env.backends.serial.episode import McuPlant
 from delta4_env.backends.serial.onboard import on_mcu_policy
 from delta4_env.backends.serial.protocol import PROTOCOL_VERSION
 from delta4_env.env import Delta4TrackEnv
 from delta4_env.evaluation import run_episode
+from delta4_env.trajectories import LEAD_IN
 
 MCUS = ("python", "c", "thumb")
 LAWS = ("mcu", "host")
@@ -60,8 +63,11 @@ def episode(env: Delta4TrackEnv, controller: str, seed: int, on_mcu: bool) -> di
         policy = on_mcu_policy(policy, env.backend)
     r = run_episode(env, policy, seed=seed)
     out = {
-        "tracking_deg": r.mean_tracking_deg,
-        "sync_deg": r.mean_sync_deg,
+        # what a rig can score: its encoders (over the serial backend the same as the truth)
+        "tracking_deg": r.mean_measured_tracking_deg,
+        "sync_deg": r.mean_measured_sync_deg,
+        "true_tracking_deg": r.mean_tracking_deg,
+        "true_sync_deg": r.mean_sync_deg,
         "steps": r.steps,
         "terminated": r.terminated,
         "termination_reason": r.termination_reason,
@@ -73,8 +79,15 @@ def episode(env: Delta4TrackEnv, controller: str, seed: int, on_mcu: bool) -> di
 
 
 def simulate(args: argparse.Namespace, plant: str, timing: str) -> dict[str, Any]:
+    # the plant with the MCU's own sensors (emulated_sensors: ``none`` has perfect ones)
+    dist = emulated_sensors(presets.preset(plant))
+    # and starting where the serial backend's approach ends: its lead-in onto the moving start
     env = Delta4TrackEnv(
-        trajectory=args.trajectory, duration=args.duration, disturbance=plant, timing=timing
+        trajectory=args.trajectory,
+        duration=args.duration,
+        disturbance=dist,
+        timing=timing,
+        lead_in=LEAD_IN,
     )
     try:
         return episode(env, args.controller, args.seed, False)

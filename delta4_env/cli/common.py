@@ -195,7 +195,35 @@ def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     if hasattr(args, "trajectory"):
         kwargs["trajectory"] = args.trajectory
         kwargs["duration"] = args.duration
+    if getattr(args, "timing", None) is not None:  # delta4_env.timing_model, by name
+        kwargs["timing"] = args.timing
+    if getattr(args, "lead_in", None):
+        kwargs["lead_in"] = check_number(args.lead_in, "--lead-in", 0.0, 10.0, unit="s")
     return kwargs
+
+
+def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
+    """--timing (a simulation of the link's timing) and --lead-in (the approach's end)."""
+    from delta4_env.timing_model import DEFAULT_TIMING, TIMING_MODELS
+
+    parser.add_argument(
+        "--timing",
+        default=DEFAULT_TIMING,
+        choices=tuple(TIMING_MODELS),
+        help="timing model of a simulated backend: ideal (act on the state the last command "
+        "produced) or serial (a law on the host over the delta4 protocol: each command from "
+        "the encoders of the tick before it acts; delta4_env/timing_model.py) "
+        "(default %(default)s)",
+    )
+    parser.add_argument(
+        "--lead-in",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="start at rest and join the trajectory's moving start along an S-second quintic, "
+        "not scored, as the serial backend's approach does (default 0: start on the "
+        "reference; docs/hil-agreement.md)",
+    )
 
 
 def make_policy(spec: str, env: Any, gains: str | None = None) -> Any:

@@ -18,7 +18,13 @@ import json
 import math
 import sys
 
-from delta4_env.cli.common import add_env_arguments, controller_help, env_kwargs, make_policy
+from delta4_env.cli.common import (
+    add_env_arguments,
+    add_timing_arguments,
+    controller_help,
+    env_kwargs,
+    make_policy,
+)
 from delta4_env.evaluation import PAIRS
 
 
@@ -32,6 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the controller's gains from a file (written by delta4 tune; default Table 1)",
     )
     add_env_arguments(p)
+    add_timing_arguments(p)
     p.add_argument(
         "--video",
         default=None,
@@ -47,6 +54,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(run=run)
+
+
+def plant_label(env: object, args: argparse.Namespace) -> str:
+    """What the run's plant is: a simulated backend's is what the options name; a serial one's
+    is what its MCU reported at the handshake (an emulator names the plant it simulates, a
+    real board says it is one), never the options (which a rig does not apply)."""
+    backend = env.backend  # type: ignore[attr-defined]
+    if not backend.simulated:
+        rep = getattr(backend, "mcu_plant", None)
+        if rep is None:
+            return "plant not reported by the MCU"
+        if not rep.simulated:
+            return "real rig"
+        return f"emulated {rep.label} (plant hash 0x{rep.hash:08x})"
+    from delta4_env.plant_spec import PlantSpec
+
+    try:
+        return PlantSpec(args.disturbance, args.payload or 0.0, args.fault).label()
+    except ValueError:
+        return str(args.disturbance)
 
 
 def _finite(values: list[float]) -> list[float | None]:
@@ -79,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
             scored = RecordEpisodeVideo(env, video)
         result = run_episode(scored, policy, seed=args.seed)
         link = env.backend.diagnostics()
+        label = plant_label(env, args)
     finally:
         if video is not None:
             scored.close()
@@ -91,6 +119,13 @@ def run(args: argparse.Namespace) -> int:
         "steps": result.steps,
         "tracking_rmse_deg": _finite(result.tracking_rmse_deg),
         "sync_rmse_deg": _finite(result.sync_rmse_deg),
+        "measured_tracking_rmse_deg": _finite(
+            result.measured_tracking_rmse_deg or result.tracking_rmse_deg
+        ),
+        "measured_sync_rmse_deg": _finite(result.measured_sync_rmse_deg or result.sync_rmse_deg),
+        "plant": label,
+        "timing": env.timing.name,
+        "lead_in_s": env.task.lead_steps * env.dt,
         "max_closure_error_mm": _finite([result.max_closure_error_mm])[0]
         if result.max_closure_error_mm is not None
         else None,
@@ -115,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
         return 0
     print(
-        f"{args.controller} on {record['trajectory']} ({args.backend}, {args.disturbance}"
+        f"{args.controller} on {record['trajectory']} ({args.backend}, {label}"
         f"{', fault ' + args.fault if args.fault else ''}): {result.steps} steps, "
         f"{result.duration_s:g} s simulated in {result.wall_s:.2f} s"
     )
@@ -126,6 +161,19 @@ def run(args: argparse.Namespace) -> int:
     print(
         "sync RMSE (deg)       "
         + "  ".join(f"{p} {v:.4f}" for p, v in zip(PAIRS, result.sync_rmse_deg, strict=True))
+    )
+    if result.measured_tracking_rmse_deg and (
+        result.measured_tracking_rmse_deg != result.tracking_rmse_deg
+    ):
+        print(
+            f"on the encoders (deg)  tracking {result.mean_measured_tracking_deg:.4f}  sync "
+            f"{result.mean_measured_sync_deg:.4f}  (means; what a rig scores)"
+        )
+    print(
+        f"mean (deg)            tracking {result.mean_tracking_deg:.4f}  sync "
+        f"{result.mean_sync_deg:.4f}"
+        + (f"  (timing {env.timing.name})" if env.timing.name != "ideal" else "")
+        + (f"  (after a {record['lead_in_s']:g} s lead-in)" if record["lead_in_s"] else "")
     )
     closure = result.max_closure_error_mm
     print(f"max loop-closure error: {'n/a' if closure is None else f'{closure:.4f} mm'}")

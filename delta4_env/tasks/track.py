@@ -4,6 +4,12 @@ Reward: -(w_track |e|^2 + w_sync |eps|^2 + w_effort |a|^2) with e = q_ref - q an
 (eq 7) in degrees, the unit of the paper's Tables 2 and 3; each term is in ``info``
 (``reward_tracking``, ``reward_sync``, ``reward_effort``). The reference is computed once, at
 construction (IK eq 3 and its exact derivatives); every episode replays it.
+
+``lead_in`` (s, default 0): the episode starts at rest and joins the trajectory's moving start
+along the quintic a rig's approach ends with (:func:`delta4_env.trajectories.lead_in`); the
+lead-in's :attr:`TrackTask.lead_steps` steps are run but not scored
+(:func:`delta4_env.evaluation.run_episode`): a simulation that starts where a rig's approach
+ends, the one a serial episode is compared with (docs/hil-agreement.md).
 """
 
 from __future__ import annotations
@@ -15,7 +21,13 @@ import numpy as np
 
 from delta4_env.description import RobotDescription
 from delta4_env.tasks.base import DEG2, Task, check_weight
-from delta4_env.trajectories import JointReference, Trajectory, joint_reference, resolve
+from delta4_env.trajectories import (
+    JointReference,
+    Trajectory,
+    joint_reference,
+    resolve,
+    with_lead_in,
+)
 
 if TYPE_CHECKING:
     from delta4_env.backends.base import Backend
@@ -50,8 +62,13 @@ class TrackTask(Task):
         trajectory: str | Trajectory = "circle",
         duration: float | None = None,
         reward_weights: RewardWeights | dict[str, float] | None = None,
+        lead_in: float = 0.0,
     ) -> None:
         super().__init__(description, dt)
+        if isinstance(lead_in, bool) or not (
+            isinstance(lead_in, int | float) and 0.0 <= lead_in <= 10.0
+        ):
+            raise ValueError(f"lead_in must be 0..10 s, got {lead_in!r}")
         self.trajectory = resolve(trajectory)
         self.duration = float(self.trajectory.period if duration is None else duration)
         if isinstance(reward_weights, dict):
@@ -60,6 +77,12 @@ class TrackTask(Task):
         w = self.reward_weights
         self._weights = (w.tracking * DEG2, w.sync * DEG2, w.effort)
         self._reference = joint_reference(description, self.trajectory, self.duration, self.dt)
+        #: steps of the lead-in before the trajectory's first sample (not scored)
+        self.lead_steps = 0
+        if lead_in:
+            self._reference, self.lead_steps = with_lead_in(
+                description, self._reference, self.dt, float(lead_in)
+            )
 
     def reset(self, rng: np.random.Generator) -> JointReference:
         """The same reference every episode (the trajectory draws nothing)."""

@@ -21,6 +21,7 @@ HELLO_ACK.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -266,6 +267,19 @@ class EmulatedPlant:
         return plant_report(self)
 
 
+def emulated_sensors(dist: Disturbances) -> Disturbances:
+    """``dist`` with the sensor model the emulated MCU *is*: encoder counts (the preset's
+    counts per revolution if it quantizes, else the wire's 2**encoder_bits) differenced over
+    one period for the velocity (an MCU has no other), the preset's angle noise. The one rule
+    :func:`emulated_config` builds the MCU's encoders from; a simulation of ``dist`` with it
+    is the simulation an emulated run of ``dist`` is compared with (``none`` has perfect
+    sensors, an MCU cannot: scripts/hil_agreement.py, tests/test_hil_agreement.py)."""
+    counts = dist.encoder_counts_per_rev if dist.quantize_encoder else None
+    return dataclasses.replace(
+        dist, quantize_encoder=True, encoder_counts_per_rev=counts, velocity_from_difference=True
+    )
+
+
 def emulated_config(
     description: RobotDescription,
     spec: PlantSpec | None,
@@ -273,10 +287,11 @@ def emulated_config(
     watchdog_periods: int,
     **changes: object,
 ) -> McuConfig:
-    """The MCU's constants for a plant: its encoder timers count what the preset's sensor
-    model counts (the rig's own sensors: a real backend gets no simulated sensor model)."""
-    dist = spec.disturbances() if spec is not None else Disturbances()
-    counts = dist.encoder_counts_per_rev if dist.quantize_encoder else None
+    """The MCU's constants for a plant: its encoder timers count what
+    :func:`emulated_sensors` counts (the rig's own sensors: a real backend gets no simulated
+    sensor model)."""
+    dist = emulated_sensors(spec.disturbances() if spec is not None else Disturbances())
+    counts = dist.encoder_counts_per_rev
     return McuConfig.from_description(
         description, control_dt, watchdog_periods, timer_counts_per_rev=counts, **changes
     )
@@ -287,5 +302,6 @@ __all__ = [
     "EpisodeFilter",
     "check_emulable",
     "emulated_config",
+    "emulated_sensors",
     "plant_report",
 ]

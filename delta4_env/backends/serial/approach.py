@@ -14,6 +14,9 @@ from typing import Protocol
 import numpy as np
 
 from delta4_env.control.joint_pd import JointPD
+from delta4_env.trajectories import LEAD_IN, lead_in, lead_in_start
+
+__all__ = ["LEAD_IN", "approach", "approach_reference", "lead_in", "lead_in_start", "warm_up"]
 
 
 class _Steppable(Protocol):
@@ -87,38 +90,3 @@ def approach_reference(
     inside = (t < duration)[:, None]
     gap = (q1 - q0)[None, :]
     return q0 + blend * gap, dblend * gap * inside, ddblend * gap * inside
-
-
-#: Seconds of the lead-in: long enough that the law's transients from the hold at rest (the
-#: friction and encoder dead band) have died out while moving, before the episode's first tick.
-LEAD_IN = 1.0
-
-
-def lead_in(
-    q0: np.ndarray, dq0: np.ndarray, ddq0: np.ndarray, dt: float, duration: float = LEAD_IN
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(q, dq, ddq) samples at 0, dt, ... of a quintic from rest at ``lead_in_start`` to
-    (q0, dq0, ddq0) ``duration`` s later, the time of the episode's first sample (not
-    included). Zero velocity at q0: an empty lead-in (the hold at rest is the start)."""
-    q0, v, a = (np.asarray(x, dtype=float) for x in (q0, dq0, ddq0))
-    n = round(duration / dt)
-    if not np.any(v) or n < 1:
-        return np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 4))
-    T = n * dt
-    start = lead_in_start(q0, v, a, T)
-    # p(t) = start + c3 t^3 + c4 t^4 + c5 t^5: rest at 0, (q0, v, a) at T
-    m = np.array(
-        [[T**3, T**4, T**5], [3 * T**2, 4 * T**3, 5 * T**4], [6 * T, 12 * T**2, 20 * T**3]]
-    )
-    c = np.linalg.solve(m, np.stack([q0 - start, v, a]))  # (3, 4)
-    t = (np.arange(n) * dt)[:, None]
-    q = start + c[0] * t**3 + c[1] * t**4 + c[2] * t**5
-    dq = 3 * c[0] * t**2 + 4 * c[1] * t**3 + 5 * c[2] * t**4
-    ddq = 6 * c[0] * t + 12 * c[1] * t**2 + 20 * c[2] * t**3
-    return q, dq, ddq
-
-
-def lead_in_start(q0: np.ndarray, v: np.ndarray, a: np.ndarray, duration: float) -> np.ndarray:
-    """Where a lead-in of ``duration`` s to (q0, v, a) starts at rest: q0 - v T / 2 + a T^2 / 12
-    (for a = 0 the velocity rises as a symmetric smooth step)."""
-    return q0 - v * duration / 2.0 + a * duration**2 / 12.0
