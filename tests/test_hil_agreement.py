@@ -22,7 +22,7 @@ from mcu_bench import KINDS, have_firmware_tools
 import baselines
 from delta4_env import _kernels, presets
 from delta4_env.app.emulation.emulator import Emulator
-from delta4_env.app.emulation.mcu import McuConfig, make_mcu
+from delta4_env.app.emulation.mcu_select import make_mcu
 from delta4_env.app.emulation.plant import EmulatedPlant, emulated_config, emulated_sensors
 from delta4_env.backends.serial.episode import EpisodeFrame, McuPlant
 from delta4_env.backends.serial.onboard import on_mcu_policy
@@ -128,7 +128,7 @@ def test_mcu_encoders_are_the_env_sensor_model(plant: str) -> None:
             q_env, _ = _kernels.measure(q, z, z, z, sensors.resolution, z, 0.0)
         else:
             q_env, dq_env = _kernels.measure(q, z, z, z, sensors.resolution, prev, DT)
-            dq_mcu = np.array(mcu.status_dq() if hasattr(mcu, "status_dq") else mcu.dq)
+            dq_mcu = np.array(mcu.dq)
             np.testing.assert_allclose(dq_mcu, dq_env, rtol=2e-6, atol=1e-6)
         q_mcu = np.array(mcu.counts, dtype=float) * cfg.resolution
         assert np.all(np.abs(q_mcu - q_env) <= cfg.resolution / 2 + 1e-12)

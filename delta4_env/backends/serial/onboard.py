@@ -275,6 +275,8 @@ class OnboardSteps:
         if self._run_k >= run.episode_steps:
             run.running = False  # the reference is over: drives off, brakes on
             self._end_of_reference()
+            # DISABLE's STATE carried a later sample: the last step's state is its tick's own
+            self._report(rep)
 
 
 # ---- policies for the env loop --------------------------------------------------------------
