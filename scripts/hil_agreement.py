@@ -9,8 +9,15 @@ against the ``ideal`` timing, the law on the host against the ``serial`` timing 
 ``ideal`` one, the cost of the host's loop). Prints (or writes, ``--out FILE.json``) one row
 per case: tracking and sync RMSE (deg, means over joints and pairs) of both and their ratios.
 
-    python scripts/hil_agreement.py --json                       # the 12 rows of issue 20
+    python scripts/hil_agreement.py --doc docs/hil-agreement-table.md   # the 12 rows of issue 20
     python scripts/hil_agreement.py --mcu c --law mcu --plant paper-rig --repeat 3
+    python scripts/hil_agreement.py --mcu c --law mcu --plant paper-rig --burners 2
+
+The simulation is the hil plant's: the preset with the MCU's own encoders
+(``emulated_sensors``: ``none`` has perfect sensors, an MCU cannot), starting where the serial
+backend's approach ends (``lead_in``), scored on the encoders as a rig is (the ``measured``
+RMSEs), with the ``serial`` timing model for a law on the host. ``--burners N`` runs N
+``nice -n 19`` CPU burners beside every hil run (the on-MCU figure must not move).
 """
 
 from __future__ import annotations
@@ -137,10 +144,37 @@ def main() -> int:
         help="the emulated MCU's torque watchdog (default 50: a shared machine's host stalls "
         "must not end a measurement; the figures do not depend on it unless it trips)",
     )
+    ap.add_argument("--burners", type=int, default=0, help="CPU burners beside the hil runs")
+    ap.add_argument("--doc", default=None, metavar="FILE.md", help="write the table here")
     ap.add_argument("--json", action="store_true", help="print the rows as one JSON object")
     ap.add_argument("--out", default=None, metavar="FILE.json", help="also write them here")
     args = ap.parse_args()
 
+    burners = [
+        subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", "while 1: pass"])
+        for _ in range(args.burners)
+    ]
+    try:
+        record = measure(args)
+    finally:
+        for b in burners:  # ours, by pid
+            b.kill()
+            b.wait()
+    record["burners"] = args.burners
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(record, f, indent=1, default=_plain)
+    if args.doc:
+        with open(args.doc, "w") as f:
+            f.write(table(record, " ".join(sys.argv[1:])))
+    if args.json:
+        json.dump(record, sys.stdout, default=_plain)
+        sys.stdout.write("\n")
+    return 0
+
+
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    load0 = os.getloadavg()
     sims: dict[tuple[str, str], dict[str, Any]] = {}
     rows = []
     for plant in args.plant:
@@ -160,6 +194,8 @@ def main() -> int:
                     "timing": timing,
                     "sim_tracking_deg": sim["tracking_deg"],
                     "sim_sync_deg": sim["sync_deg"],
+                    "sim_true_tracking_deg": sim["true_tracking_deg"],
+                    "sim_true_sync_deg": sim["true_sync_deg"],
                     "sim_ideal_tracking_deg": sims[plant, "ideal"]["tracking_deg"],
                     "sim_ideal_sync_deg": sims[plant, "ideal"]["sync_deg"],
                     "hil_tracking_deg": hil["tracking_deg"],
@@ -184,22 +220,58 @@ def main() -> int:
                         ),
                         flush=True,
                     )
-    record = {
+    return {
         "controller": args.controller,
         "trajectory": args.trajectory,
         "duration_s": args.duration,
         "seed": args.seed,
+        "load_before": load0,
         "load": os.getloadavg(),
         "when": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "commit": _commit(),
         "rows": rows,
     }
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(record, f, indent=1, default=_plain)
-    if args.json:
-        json.dump(record, sys.stdout, default=_plain)
-        sys.stdout.write("\n")
-    return 0
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        dirty = subprocess.run(["git", "status", "--porcelain", "-uno"], capture_output=True)
+        return out.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def table(record: dict[str, Any], argv: str) -> str:
+    """The rows as a markdown table (6 significant digits: what 'identical' is checked at)."""
+    lines = [
+        f"<!-- written by scripts/hil_agreement.py {argv} -->",
+        f"{record['controller']} on {record['trajectory']}, {record['duration_s']:g} s, seed "
+        f"{record['seed']}; commit {record['commit']}, {record['when']}, load average "
+        f"{record['load_before'][0]:.2f} -> {record['load'][0]:.2f} (2 cores), "
+        f"{record['burners']} CPU burners beside.",
+        "",
+        "| MCU | law on | plant | sim timing | sim tracking | sim sync | hil tracking | hil sync "
+        "| ratio tracking | ratio sync |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in record["rows"]:
+        lines.append(
+            f"| {r['mcu']} | {r['law']} | {r['plant']} | {r['timing']} "
+            f"| {r['sim_tracking_deg']:.6g} | {r['sim_sync_deg']:.6g} "
+            f"| {r['hil_tracking_deg']:.6g} | {r['hil_sync_deg']:.6g} "
+            f"| {r['tracking_ratio']:.4f} | {r['sync_ratio']:.4f} |"
+        )
+    lines += [
+        "",
+        "RMSEs in degrees, means over the joints and the pairs, on the encoders (the MCU's "
+        "counts; the simulation's sensor model). Host-loop figures of the law-on-the-host rows "
+        "(overruns, missed replies) are in the JSON (`--out`).",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def _plain(x: Any) -> Any:
