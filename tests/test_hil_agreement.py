@@ -94,10 +94,13 @@ def on_hil(mcu: str, plant: str, law: str, duration: float) -> tuple[float, floa
             if law == "mcu":
                 policy = on_mcu_policy(policy, env.backend)
             r = run_episode(env, policy, seed=0)
+            onboard = env.backend.diagnostics().get("onboard")
         finally:
             env.close()
     assert not r.terminated, r.termination_reason
     assert r.steps == round(duration / DT)
+    if onboard is not None:  # never a tick without its sample (the run would differ)
+        assert onboard["underrun_ticks"] == 0 and onboard["reports_missing"] == 0, onboard
     return r.mean_tracking_deg, r.mean_sync_deg
 
 

@@ -135,6 +135,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         self.info: McuInfo | None = None
         #: the plant the MCU reported at the handshake (None: a protocol without the report)
         self.mcu_plant: McuPlant | None = None
+        self._final: tuple[np.ndarray, np.ndarray] | None = None  # see _end_of_reference
         self.last_error: str | None = None
         self.stop_reason: str | None = None
         self.safety_flags = 0
@@ -308,6 +309,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
     def _reset(self, episode: Episode) -> None:
         """Check the robot is near ``q`` (it cannot be placed there), then activate."""
         q = episode.q
+        self._final = None
         if self._state == Lifecycle.ERROR:
             raise BackendError(f"reset() refused in ERROR ({self.last_error}): call reconnect()")
         if self._onboard is not None and episode.reference is None:
@@ -370,7 +372,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP:
             self.clear_estop()
             self._clear_estop_at_reset = False
-        if self.reset_tolerance is not None and self._restart_plant(episode.seed):
+        restarted = self.reset_tolerance is not None and self._restart_plant(episode.seed)
+        if restarted:
             st = self._poll()  # an emulated plant: at its power-on pose, held until the run
         if self._state == Lifecycle.ACTIVE and st.mcu_state != McuState.ENABLED:
             self._state = Lifecycle.INACTIVE
@@ -386,7 +389,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         self._episode_frame(episode.seed, len(moves[0]))  # the episode begins at that run tick
         try:
             try:
-                self._report(run.start(ref, self._retry, approach=moves))
+                self._report(run.start(ref, self._retry, approach=moves, prefill=restarted))
             except BackendError:
                 ch = self._ch
                 if ch.mcu_state == McuState.ENABLED:
@@ -531,13 +534,20 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         if self._state == Lifecycle.UNCONFIGURED:
             raise BackendError("joint_state(): backend not configured")
         if self._state == Lifecycle.INACTIVE:
+            if self._final is not None:  # the on-board episode's last state, its own tick's
+                q, dq = self._final
+                self._final = None
+                return q.copy(), dq.copy()
             self._poll()
         return self._q.copy(), self._dq.copy()
 
     def _end_of_reference(self) -> None:
-        """The on-board run's reference is over: drives off (brakes on) until the next reset."""
+        """The on-board run's reference is over: drives off (brakes on) until the next reset.
+        The episode's last step still reads its own tick's state (not a later poll's)."""
+        final = (self._q.copy(), self._dq.copy())
         self._command(MsgType.DISABLE)
         self._state = Lifecycle.INACTIVE
+        self._final = final
 
     # ---- internals -----------------------------------------------------------------------
     def _require(self, state: Lifecycle, what: str) -> None:

@@ -90,10 +90,15 @@ class OnboardRun:
         reference: JointReference,
         retry: float,
         approach: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        prefill: bool = False,
     ) -> Message:
         """LAW, prefill, RUN: the ``approach`` samples first (the robot moved to the start under
         the law, on the MCU's clock), then the episode; returns the REPORT of the episode's first
-        tick (its first state)."""
+        tick (its first state). ``prefill``: the whole lead before RUN (a plant that does not
+        move until the run: an emulated one held since its RESTART), so that no host stall
+        early in the approach can leave the MCU a tick without its sample (the underrun hold
+        would change the run); else one burst, the lead built up during the approach (a real
+        robot's drives are on at zero torque until RUN)."""
         ch = self.ch
         ch.on_message = self._take
         self.ref, self.sent, self.residual[:] = reference, 0, 0.0
@@ -118,7 +123,20 @@ class OnboardRun:
         )
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused the law {p.law.name}: reply {Reply(st.reply).name}")
-        self._stream(self.lead)  # the first burst; the lead builds up during the approach
+        if prefill:  # the whole lead now, in bursts (an emulated plant is held until RUN)
+            while self.sent <= min(self.lead, len(self.q) - 1):
+                self._stream(self.lead)
+            # HEARTBEAT's STATE: the MCU has taken every sample (a slow MCU, e.g. the Thumb
+            # build, would otherwise answer RUN late, and a retransmitted RUN restarts the run)
+            ch.request(
+                MsgType.HEARTBEAT,
+                lambda m: m.type == MsgType.STATE,
+                max(ch.timeout, 5.0),
+                retry,
+                "reply to HEARTBEAT after the prefill",
+            )
+        else:
+            self._stream(self.lead)  # the first burst; the lead builds up during the approach
 
         def run_reply(m: Message) -> bool:  # frames are in order: REPORTs after it are this run's
             if m.type == MsgType.STATE:
@@ -236,6 +254,7 @@ class OnboardSteps:
     _ch: McuChannel
     _onboard: OnboardRun | None
     _run_k: int
+    _final: tuple[np.ndarray, np.ndarray] | None
     steps: int
     info: Any
     monitor: Any
@@ -277,6 +296,7 @@ class OnboardSteps:
             self._end_of_reference()
             # DISABLE's STATE carried a later sample: the last step's state is its tick's own
             self._report(rep)
+            self._final = (self._ch.q.copy(), self._ch.dq.copy())
 
 
 # ---- policies for the env loop --------------------------------------------------------------
