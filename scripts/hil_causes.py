@@ -31,6 +31,7 @@ import numpy as np
 
 import baselines
 from delta4_env import presets
+from delta4_env.app.emulation import plant as plant_mod
 from delta4_env.app.emulation.emulator import Emulator
 from delta4_env.app.emulation.plant import emulated_config, emulated_sensors
 from delta4_env.backends.serial import backend as backend_mod
@@ -77,7 +78,12 @@ def simulate(args: argparse.Namespace, **options: Any) -> tuple[float, float]:
         env.close()
 
 
-def on_hil(args: argparse.Namespace, lead_in: bool = True, last_polled: bool = False):
+def on_hil(
+    args: argparse.Namespace,
+    lead_in: bool = True,
+    last_polled: bool = False,
+    phases_zero: bool = False,
+):
     spec = make_plant_spec(args.plant)
     plant = spec.plant()
     emu = Emulator(
@@ -90,6 +96,9 @@ def on_hil(args: argparse.Namespace, lead_in: bool = True, last_polled: bool = F
     emu.plant.begin_episode(EpisodeFrame(0))
     emu.start()
     saved = episode_mod.lead_in, backend_mod.SerialBackend.joint_state
+    draws = plant_mod.episode_plant
+    if phases_zero:  # as the hil of before: the preset's plant, its ripple phases all 0
+        plant_mod.episode_plant = lambda template, dist, rng: template
     if not lead_in:
         episode_mod.lead_in = lambda *a, **k: (np.zeros((0, 4)),) * 3
     if last_polled:  # as before: after the reference's end, joint_state polls a later sample
@@ -113,6 +122,7 @@ def on_hil(args: argparse.Namespace, lead_in: bool = True, last_polled: bool = F
             env.close()
     finally:
         episode_mod.lead_in, backend_mod.SerialBackend.joint_state = saved
+        plant_mod.episode_plant = draws
         emu.close()
 
 
@@ -141,6 +151,7 @@ def main() -> int:
         )
     )
     if args.law == "mcu":
+        rows.append(("hil: as before (phases 0, at rest, last polled)", on_hil(args, False, True, True)))
         rows.append(("hil: start at rest, last step polled", on_hil(args, False, True)))
         rows.append(("hil: start at rest", on_hil(args, False, False)))
     rows.append(("hil (today)", on_hil(args)))
