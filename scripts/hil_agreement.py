@@ -204,6 +204,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                     "sync_ratio": ratio(hil["sync_deg"], sim["sync_deg"]),
                     "hil_runs": [(r["tracking_deg"], r["sync_deg"]) for r in runs],
                     "hil_terminated": any(r["terminated"] for r in runs),
+                    "hil_steps": hil["steps"],
+                    "hil_reason": hil["termination_reason"],
                     "hil_link": hil.get("link"),
                 }
                 rows.append(row)
@@ -254,15 +256,15 @@ def table(record: dict[str, Any], argv: str) -> str:
         f"{record['burners']} CPU burners beside.",
         "",
         "| MCU | law on | plant | sim timing | sim tracking | sim sync | hil tracking | hil sync "
-        "| ratio tracking | ratio sync |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| ratio tracking | ratio sync | hil run |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in record["rows"]:
         lines.append(
             f"| {r['mcu']} | {r['law']} | {r['plant']} | {r['timing']} "
             f"| {r['sim_tracking_deg']:.6g} | {r['sim_sync_deg']:.6g} "
             f"| {r['hil_tracking_deg']:.6g} | {r['hil_sync_deg']:.6g} "
-            f"| {r['tracking_ratio']:.4f} | {r['sync_ratio']:.4f} |"
+            f"| {r['tracking_ratio']:.4f} | {r['sync_ratio']:.4f} | {_run(r)} |"
         )
     lines += [
         "",
@@ -272,6 +274,20 @@ def table(record: dict[str, Any], argv: str) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _run(r: dict[str, Any]) -> str:
+    """How the hil episode went: its steps, why it ended early, the host loop's overruns."""
+    out = f"{r['hil_steps']} steps"
+    if r.get("hil_reason"):
+        out += f", ended: {r['hil_reason']}"
+    link = r.get("hil_link") or {}
+    if r["law"] == "host" and link:
+        out += (
+            f"; host loop: {link.get('overruns')} overruns, {link.get('missed_replies')} "
+            f"missed replies, period p99 {link.get('host_period_p99_ms')} ms"
+        )
+    return out
 
 
 def _plain(x: Any) -> Any:
