@@ -11,7 +11,7 @@ outputs (the last fresh command, held), then the encoders are sampled and the MC
 (watchdog, limits, e-stop, drive alarms). While the servo-on lines are off the robot is held by
 its brakes (the plant does not move, its velocity is zero), so a disabled or faulted rig stays
 where it stopped. A late emulator catches up at most ten periods at once. Frames never step the
-plant; an EPISODE frame (the episode seed, docs/protocol.md section 17) goes to the plant, never
+plant; an EPISODE frame (the episode seed, docs/protocol.md section 18) goes to the plant, never
 to the MCU.
 """
 

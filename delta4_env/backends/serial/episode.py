@@ -1,4 +1,4 @@
-"""The EPISODE frame (docs/protocol.md section 17): the episode, to an emulated plant only.
+"""The EPISODE frame (docs/protocol.md section 18): the episode, to an emulated plant only.
 
 A real rig's plant has nothing to seed or reset; an emulated one draws each episode's
 quantities (torque-ripple phases, encoder noise) from the episode seed, as the simulation does
@@ -193,7 +193,7 @@ class EpisodeStart:
         return self.mcu_plant is not None and self.mcu_plant.simulated
 
     def _episode_frame(self, seed: int | None, start_tick: int = START_NOW) -> None:
-        """An emulated plant learns when the episode starts (docs/protocol.md section 17); a
+        """An emulated plant learns when the episode starts (docs/protocol.md section 18); a
         real rig is never sent one."""
         if self._emulated:
             send_episode(self._ch, seed, start_tick)
