@@ -319,7 +319,9 @@ class Delta4Env(CopyByReplay, gym.Env):
         if lag:  # a delayed state is scored at its own instant (timing_model)
             e, eps, e2, eps2 = errors_at(self._ref_block[k - lag, :4], q)
         # what a rig can score (its encoders), at the same instant: timing_model.errors_at
-        e_m, eps_m = errors_at(self._ref_block[k - lag, :4], q_meas)[:2] if self._score_m else (e, eps)
+        e_m, eps_m = (
+            errors_at(self._ref_block[k - lag, :4], q_meas)[:2] if self._score_m else (e, eps)
+        )
         reward, terms = self.task.reward(k, e2, eps2, a2, backend)
         info: dict[str, Any] = {
             "t": t,

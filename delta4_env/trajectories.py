@@ -365,5 +365,6 @@ def with_lead_in(
         x[i] = guess
     t = np.arange(n + len(ref.t)) * dt
     cat = np.concatenate
-    return JointReference(t, cat([x, ref.x]), cat([q, ref.q]), cat([dq, ref.dq]), cat([ddq, ref.ddq])), n
-
+    return JointReference(
+        t, cat([x, ref.x]), cat([q, ref.q]), cat([dq, ref.dq]), cat([ddq, ref.ddq])
+    ), n

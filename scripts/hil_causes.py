@@ -151,7 +151,9 @@ def main() -> int:
         )
     )
     if args.law == "mcu":
-        rows.append(("hil: as before (phases 0, at rest, last polled)", on_hil(args, False, True, True)))
+        rows.append(
+            ("hil: as before (phases 0, at rest, last polled)", on_hil(args, False, True, True))
+        )
         rows.append(("hil: start at rest, last step polled", on_hil(args, False, True)))
         rows.append(("hil: start at rest", on_hil(args, False, False)))
     rows.append(("hil (today)", on_hil(args)))

@@ -267,3 +267,31 @@ def test_full_episode_law_on_the_host_within_two_percent(mcu: str, plant: str) -
     sim = simulate(plant, "host", 10.0)
     got = on_hil(mcu, plant, "host", 10.0)
     assert np.allclose(got, sim, rtol=0.02), (got, sim)
+
+
+def test_a_serial_run_is_labelled_with_what_the_mcu_reported() -> None:
+    """evaluate's label: the MCU's report, never --disturbance (which a rig does not apply)."""
+    import argparse
+
+    from delta4_env.cli.evaluate import plant_label
+
+    args = argparse.Namespace(disturbance="paper-rig", payload=None, fault=None)
+    with hil("python", "none") as emu:
+        env = Delta4TrackEnv(duration=0.1, backend=f"serial:{emu.device}")
+        try:
+            env.backend.configure()
+            assert plant_label(env, args).startswith("plant not reported by the MCU (protocol v")
+            env.backend.mcu_plant = McuPlant(True, *emu.plant_report)
+            assert (
+                plant_label(env, args) == f"emulated none (plant hash 0x{emu.plant_report[1]:08x})"
+            )
+            env.backend.mcu_plant = McuPlant(False, "real rig", 0)
+            assert plant_label(env, args) == "real rig"
+        finally:
+            env.close()
+    sim = Delta4TrackEnv(duration=0.1, backend=BACKEND, payload=0.5)
+    try:
+        args = argparse.Namespace(disturbance="paper-rig", payload=0.5, fault="2:0.5@1")
+        assert plant_label(sim, args) == "paper-rig, +0.5 kg, fault 2:0.5@1"
+    finally:
+        sim.close()

@@ -64,7 +64,10 @@ def plant_label(env: object, args: argparse.Namespace) -> str:
     if not backend.simulated:
         rep = getattr(backend, "mcu_plant", None)
         if rep is None:
-            return "plant not reported by the MCU"
+            version = getattr(getattr(backend, "info", None), "version", None)
+            return "plant not reported by the MCU" + (
+                f" (protocol v{version} has no plant report)" if version is not None else ""
+            )
         if not rep.simulated:
             return "real rig"
         return f"emulated {rep.label} (plant hash 0x{rep.hash:08x})"
