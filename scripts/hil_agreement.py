@@ -106,11 +106,14 @@ def on_hil(args: argparse.Namespace, mcu: str, law: str, plant: str) -> dict[str
     options = ["--mcu", mcu, "--disturbance", plant, "--seed", str(args.seed)]
     proc, device = spawn_hil([*options, "--watchdog-periods", str(args.watchdog_periods)])
     try:
+        # the lead-in in the episode, as in the simulation: under the episode's law (on the
+        # host too), not under the backend's approach (it then ends at rest, the lead-in's start)
         env = Delta4TrackEnv(
             trajectory=args.trajectory,
             duration=args.duration,
             disturbance=plant,
             backend=f"serial:{device}",
+            lead_in=LEAD_IN,
         )
         if PROTOCOL_VERSION < 4:  # no plant report in HELLO_ACK yet: the emulator's, by hand
             env.backend.mcu_plant = McuPlant(True, plant, 0)

@@ -85,7 +85,13 @@ def simulate(plant: str, law: str, duration: float) -> tuple[float, float]:
 
 def on_hil(mcu: str, plant: str, law: str, duration: float) -> tuple[float, float]:
     with hil(mcu, plant) as emu:
-        env = Delta4TrackEnv(duration=duration, disturbance=plant, backend=f"serial:{emu.device}")
+        # the lead-in in the episode, under its law (on the host too), as in the simulation
+        env = Delta4TrackEnv(
+            duration=duration,
+            disturbance=plant,
+            backend=f"serial:{emu.device}",
+            lead_in=LEAD_IN,
+        )
         try:
             # protocol v3 has no plant report in HELLO_ACK (v4, issue 19, has): the emulator's,
             # as it would report it, so that the host sends it the episode (seed, restart)
@@ -229,12 +235,19 @@ def test_lead_in_joins_the_moving_start_and_is_not_scored() -> None:
 #: to x4 in sync at a load of 5 on 2 cores); here it must complete and track; its 2 % goal is
 #: the slow test's, on a quiet machine.
 BOUNDS = {"mcu": (0.01, 0.10), "host": (0.6, math.inf)}
+#: above this load average (2 cores) the law-on-the-host cases are skipped: at 8 the host loop
+#: overran a third of its periods and episodes ended at the joint limit
+LOADED = 4.0
 
 
 @pytest.mark.parametrize("plant", ["paper-rig", "none"])
 @pytest.mark.parametrize("law", ["mcu", "host"])
 @pytest.mark.parametrize("mcu", KINDS)
 def test_hil_agrees_with_the_simulation(mcu: str, law: str, plant: str) -> None:
+    if law == "host" and os.getloadavg()[0] > LOADED:
+        pytest.skip(
+            f"load average {os.getloadavg()[0]:.1f}: a host loop that overruns is not a test"
+        )
     sim = simulate(plant, law, SHORT)
     got = on_hil(mcu, plant, law, SHORT)
     for what, a, b, bound in zip(("tracking", "sync"), got, sim, BOUNDS[law], strict=True):
