@@ -156,7 +156,6 @@ class Delta4Env(CopyByReplay, gym.Env):
                 "(the serial backend) brings its own timing; use timing='ideal'"
             )
         self._delay = StateDelay(self.timing.state_delay)  # timing_model: the state's age
-        self._score_m = self._sensors.resolution > 0 or bool(self._sensors.angle_std)
         self.observation_space = observation.space(self.description)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._obs_bounds = np.stack((self.observation_space.low, self.observation_space.high))
@@ -318,17 +317,15 @@ class Delta4Env(CopyByReplay, gym.Env):
         lag = self._delay.periods or backend.state_delay
         if lag:  # a delayed state is scored at its own instant (timing_model)
             e, eps, e2, eps2 = errors_at(self._ref_block[k - lag, :4], q)
-        # what a rig can score (its encoders), at the same instant: timing_model.errors_at
-        e_m, eps_m = (
-            errors_at(self._ref_block[k - lag, :4], q_meas)[:2] if self._score_m else (e, eps)
-        )
         reward, terms = self.task.reward(k, e2, eps2, a2, backend)
         info: dict[str, Any] = {
             "t": t,
             "tracking_error": e,
             "sync_error": eps,
-            "measured_tracking_error": e_m,
-            "measured_sync_error": eps_m,
+            # what a rig can score, its encoders (the sensor model's angles), and the reference
+            # row of the state's instant: evaluation.run_episode's measured RMSEs
+            "measured_q": q_meas,
+            "scored_row": k - lag,
             "closure_error_m": closure,
             "action_clipped": status == FLAG_CLIPPED,
             "safety_flags": flags,

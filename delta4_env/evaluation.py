@@ -150,8 +150,8 @@ def run_episode(
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
-    e_m = np.zeros((n, 4))
-    eps_m = np.zeros((n, 4))
+    q_m = np.zeros((n, 4))  # the measured angles (info["measured_q"]) and their rows
+    rows = np.zeros(n, dtype=np.int64)
     measured = True
     actions = np.zeros((n, 4)) if record else None
     q_true = np.zeros((n, 4)) if record else None
@@ -172,9 +172,9 @@ def run_episode(
             break
         e[k] = info["tracking_error"]
         eps[k] = info["sync_error"]
-        if measured and "measured_tracking_error" in info:
-            e_m[k] = info["measured_tracking_error"]
-            eps_m[k] = info["measured_sync_error"]
+        if measured and "measured_q" in info:
+            q_m[k] = info["measured_q"]
+            rows[k] = info["scored_row"]
         else:
             measured = False
         c = info.get("closure_error_m")
@@ -187,6 +187,8 @@ def run_episode(
         if terminated or truncated:
             reason = info.get("termination_reason")
             break
+    e_m = base.reference.q[rows] - q_m if measured else e  # same instants, measured angles
+    eps_m = e_m - e_m[:, [1, 2, 3, 0]]  # eq 7
     # a lead-in (the task's lead_steps: the approach onto a moving start) is run, not scored
     lead = min(int(getattr(getattr(base, "task", None), "lead_steps", 0) or 0), steps)
     if lead:

@@ -55,7 +55,7 @@ def roll(env: Delta4TrackEnv, policy: Any, measured: bool, old_instants: bool = 
     e_all, eps_all = [], []
     for k in range(env.reference.steps):
         obs, _, term, trunc, info = env.step(policy.predict(obs)[0])
-        e = info["measured_tracking_error" if measured else "tracking_error"]
+        e = ref[info["scored_row"]] - info["measured_q"] if measured else info["tracking_error"]
         if old_instants:  # the state of t_k against q_d(t_{k+1})
             e = e + (ref[k + 1] - ref[k])
         e_all.append(e)
