@@ -12,6 +12,12 @@ breaks (loop-closure error above ``max_closure_error``, a non-finite state, a ba
 reports a diverged model or a stopped robot) or a joint leaves its limits, with
 ``info["termination_reason"]``; ``truncated`` at the end of the task's reference.
 
+``timing`` (:mod:`delta4_env.timing_model`): ``"ideal"`` (the simulators' convention) or
+``"serial"`` (a law on the host over the delta4 protocol: it acts on the state one period old,
+scored at that state's instant), a simulated backend only. ``info["measured_q"]`` and
+``info["scored_row"]``: the sensor model's angles and the reference row of their instant (what a
+rig scores; docs/hil-agreement.md).
+
 Per step the env runs two numba kernels (:mod:`delta4_env._kernels`: command limits, then
 sensing, observation and termination), the backend's step, and the task's reward; everything
 that depends only on the episode is prepared at reset.

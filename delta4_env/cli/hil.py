@@ -7,7 +7,9 @@ or ``thumb`` (the Cortex-M4F build of the same C under Unicorn, instruction by i
 The plant is named as ``delta4 evaluate`` names it: ``--disturbance`` (a preset or a rig file,
 default ``paper-rig``, evaluate's default), ``--payload``, ``--fault``, and the episode seed
 (``--seed``: the plant's draws until a host sends an episode's own, docs/protocol.md section
-17). The MCU reports that plant in its HELLO_ACK, and a serial run is labelled with it.
+18). The MCU reports that plant in its HELLO_ACK (protocol v4; v3 has no report: the host is
+told the plant is emulated, or sends no EPISODE) and a serial run is labelled with the report
+(docs/hil-agreement.md).
 Serves until SIGINT or SIGTERM, then exits 0 after printing the emulator's counters on stderr.
 """
 
