@@ -18,33 +18,46 @@ from typing import Any
 import yaml
 
 from delta4_env.checks import check_int, check_number, read_text
+from delta4_env.errors import ArgumentError
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
 
-#: Residual authority: applied = clip(base + ALPHA * residual, -1, 1), residual in [-1, 1]^4.
-#: 0.3 of the peak torque (1.14 N*m) covers the ~0.19 static gravity/friction load the SSMC
-#: leaves to its loop stiffness with room for the ripple; see docs/residual-rl.md.
-DEFAULT_ALPHA = 0.3
+#: Residual authority: applied = clip(base + ALPHA * residual, -1, 1), residual in [-1, 1]^4, in
+#: units of the env's action (the rig's command full scale, 1.3 N*m): 0.9 is 1.17 N*m, the torque
+#: the residual had before the action was the rig's (0.3 x the 3.8 N*m peak = 1.14 N*m), enough
+#: for the ~0.7 N*m static gravity/friction load SSMC leaves to its loop stiffness
+#: (docs/residual-rl.md). Measured on the circle (analytic, seed 0, 30k agent steps): 0.3
+#: reaches 0.066 deg, 0.9 0.042 deg, 1.3 diverges (13-16 deg).
+DEFAULT_ALPHA = 0.9
 #: Residual held for this many 1 kHz steps (100 Hz): measured in docs/residual-rl.md.
 DEFAULT_RATE_DIVIDER = 10
+
+#: Most envs of an analytic training batch (``--n-envs``; one process steps them all).
+MAX_BATCH_ENVS = 4096
 
 #: Keys of the YAML files that are ours, not SB3's.
 OWN_KEYS = (
     "horizon_s",  # discount horizon in seconds: gamma = exp(-agent_dt / horizon_s)
     "tracking_weight",  # env reward weight of |e|^2 (deg^2) in training (default 1)
     "sync_weight",  # env reward weight of |eps|^2 (deg^2) in training (default 1)
-    "reward_scale",  # training reward = reward_scale * mean inner-step env reward (deg^2)
+    "reward_scale",  # training reward = -reward_scale * mean inner-step task cost (deg^2)
     "reward_clip",  # ... clipped below at -reward_clip
     "residual_rate_weight",  # training cost of |r_t - r_(t-1)|^2 (residual units)
     "init_log_std",  # SAC: log-std layer bias at start (its weights are zeroed)
     "action_noise_std",  # TD3: Gaussian exploration noise (residual units)
     "torch_threads",  # torch threads in the learner process
+    "utd_ratio",  # off-policy: gradient steps per collected transition (sets gradient_steps)
 )
 
 
 class ConfigError(ValueError):
     """A training option or hyperparameter file is invalid."""
+
+
+class ConfigArgumentError(ArgumentError, ConfigError):
+    """A :class:`TrainConfig` field out of range, named as the field (``n_envs``); the CLI
+    shows it under its flag (``--n-envs``)."""
 
 
 @dataclasses.dataclass
@@ -90,38 +103,41 @@ class TrainConfig:
         the registries (algorithms, backends, disturbance presets, feature groups)."""
         if self.algo not in ALGOS:
             raise ConfigError(f"unknown algorithm {self.algo!r}: choose one of {', '.join(ALGOS)}")
-        _int(self.steps, "--steps", 1, MAX_STEPS, " (more agent steps than a machine runs)")
-        _int(self.seed, "--seed", 0, MAX_SEED)
-        _number(self.alpha, "--alpha", 0.0, 2.0, low_open=True)
-        _int(self.rate_divider, "--rate-divider", 1, MAX_RATE_DIVIDER, " (1 kHz control steps)")
+        _int(self.steps, "steps", 1, MAX_STEPS, " (more agent steps than a machine runs)")
+        _int(self.seed, "seed", 0, MAX_SEED)
+        _number(self.alpha, "alpha", 0.0, 2.0, low_open=True)
+        _int(self.rate_divider, "rate_divider", 1, MAX_RATE_DIVIDER, " (1 kHz control steps)")
         if self.n_envs is not None:
-            cpus = os.cpu_count() or 1
-            _int(self.n_envs, "--n-envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
-        _number(self.random_trajectories, "--random-trajectories", 0.0, 1.0)
+            if self.backend == "analytic":  # one batched kernel in one process
+                _int(self.n_envs, "n_envs", 1, MAX_BATCH_ENVS, " (robots of one batch)")
+            else:
+                cpus = os.cpu_count() or 1
+                _int(self.n_envs, "n_envs", 1, 4 * cpus, f" (4 x the {cpus} CPUs)")
+        _number(self.random_trajectories, "random_trajectories", 0.0, 1.0)
         _int(self.random_pool, "random_pool", 1, 1000)
-        _int(self.eval_freq, "--eval-freq", 0, None, " (0: no evaluations)")
-        _int(self.checkpoint_freq, "--checkpoint-freq", 0, None, " (0: no periodic checkpoints)")
+        _int(self.eval_freq, "eval_freq", 0, None, " (0: no evaluations)")
+        _int(self.checkpoint_freq, "checkpoint_freq", 0, None, " (0: no periodic checkpoints)")
         if self.max_wall_s is not None:
             _number(self.max_wall_s, "max_wall_s", 0.0, None, low_open=True)
         if self.duration is not None:
             _number(self.duration, "duration", 0.0, None, low_open=True)
-        for option, name in (("--backend", self.backend), ("--eval-backend", self.eval_backend)):
+        for option, name in (("backend", self.backend), ("eval_backend", self.eval_backend)):
             from delta4_env.backends.registry import backend_class
 
             try:
                 backend_class(name)
             except ValueError as exc:
-                raise ConfigError(f"{option}: {exc}") from None
+                raise ConfigArgumentError(option, f": {exc}") from None
         from delta4_env.presets import preset
 
         try:
             preset(self.disturbance)
         except ValueError as exc:
-            raise ConfigError(f"--disturbance: {exc}") from None
+            raise ConfigArgumentError("disturbance", f": {exc}") from None
         from agents.features import check_groups
 
         for option, groups in (
-            ("--features", self.features),
+            ("features", self.features),
             ("critic_features", self.critic_features),
         ):
             listed = [g.strip() for g in groups.split(",")] if isinstance(groups, str) else groups
@@ -130,12 +146,12 @@ class TrainConfig:
             except TypeError:
                 twice = []
             if twice:
-                raise ConfigError(f"{option}: {', '.join(twice)} listed twice")
+                raise ConfigArgumentError(option, f": {', '.join(twice)} listed twice")
             try:
                 checked = list(check_groups(groups))
             except ValueError as exc:
-                raise ConfigError(f"{option}: {exc}") from None
-            if option == "--features":
+                raise ConfigArgumentError(option, f": {exc}") from None
+            if option == "features":
                 self.features = checked
             else:
                 self.critic_features = checked
@@ -216,7 +232,7 @@ MAX_RATE_DIVIDER = 1000  # a residual held for at most 1 s at 1 kHz
 
 
 def _int(value: Any, option: str, low: int, high: int | None, why: str = "") -> int:
-    return check_int(value, option, low, high, why, error=ConfigError)
+    return check_int(value, option, low, high, why, error=ConfigArgumentError)
 
 
 def _number(
@@ -227,7 +243,7 @@ def _number(
     *,
     low_open: bool = False,
 ) -> float:
-    return check_number(value, option, low, high, low_open=low_open, error=ConfigError)
+    return check_number(value, option, low, high, low_open=low_open, error=ConfigArgumentError)
 
 
 def _has_kind(value: Any, kind: str) -> bool:

@@ -1,13 +1,15 @@
-"""Scoring any policy on ``Delta4Track-v0`` with the paper's metrics.
+"""Scoring any policy on a delta4 env with the paper's metrics.
 
 A policy is anything with the stable-baselines3 predictor shape
 ``predict(observation, state=None, episode_start=None, deterministic=True) -> (action, state)``:
 the classical controllers of :mod:`baselines` and the RL agents alike, so both are measured by
 the same code. RMSE is eq (37) over the whole run, in degrees (the unit of Tables 2 and 3):
 tracking per joint, synchronization per adjacent pair (1&2, 2&3, 3&4, 4&1; eps = H e, eq 7).
-Errors are taken from the true joint angles (the simulator's), not the measured ones; the
-``measured_*`` figures are the same RMSEs from the env's sensor model (what a rig can score:
-its encoders; over the serial backend the two are the same).
+Errors are taken from the true joint angles (the simulator's), not the measured ones, at every
+control period (also when the agent acts every ``frame_skip`` periods); the ``measured_*``
+figures are the same RMSEs from the env's sensor model (what a rig can score: its encoders;
+over the serial backend the two are the same). Every result records the torque authority it
+was obtained under (:mod:`delta4_env.authority`).
 """
 
 from __future__ import annotations
@@ -50,8 +52,9 @@ class Predictor(Protocol):
 @runtime_checkable
 class Delta4Core(Protocol):
     """What evaluation, the CLI and the residual wrapper read from ``env.unwrapped``: the
-    control period, the robot description and the current episode's joint reference.
-    :class:`delta4_env.env.Delta4Env` provides it; so can any env that mimics it."""
+    agent's step ``dt`` (s), the robot description and the current episode's joint reference
+    (one sample per control period). :class:`delta4_env.env.Delta4Env` provides it (and
+    ``control_dt``, ``frame_skip``, ``authority``); so can any env that mimics it."""
 
     dt: float
     description: RobotDescription
@@ -100,6 +103,13 @@ class EpisodeResult:
     #: the RMSEs on the measured angles (the sensor model's; None: the env gives none)
     measured_tracking_rmse_deg: list[float] | None = None
     measured_sync_rmse_deg: list[float] | None = None
+    #: The torque authority of the run (``{"name": "rig", "torque_nm": 1.3}``), None if the env
+    #: does not say.
+    authority: dict[str, Any] | None = None
+    #: The largest |torque| commanded on any joint (N*m, ``info["torque"]``), None if unknown.
+    peak_torque_nm: float | None = None
+    #: The fraction of steps with some joint at the authority's full scale, None if unknown.
+    saturated_fraction: float | None = None
 
     @property
     def mean_tracking_deg(self) -> float:
@@ -140,13 +150,14 @@ def run_episode(
 ) -> EpisodeResult:
     """Roll ``policy`` out for one episode of ``env`` (a delta4 env, wrapped or not).
 
-    The RMSEs cover every step the robot completed: an episode that a backend ends early (a
-    diverged model, a stopped robot) is scored up to the stop, and its ``termination_reason``
-    says why.
+    The RMSEs cover every control period the robot completed: an episode that a backend ends
+    early (a diverged model, a stopped robot) is scored up to the stop, and its
+    ``termination_reason`` says why.
     """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
     base = core(env)
+    control_dt = float(getattr(base, "control_dt", base.dt))
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
@@ -154,58 +165,75 @@ def run_episode(
     rows = np.zeros(n, dtype=np.int64)
     measured = True
     actions = np.zeros((n, 4)) if record else None
-    q_true = np.zeros((n, 4)) if record else None
     closure_max: float | None = None
+    peak = -math.inf
+    saturated = 0
+    auth = getattr(base, "authority", None)
+    full_scale = getattr(auth, "torque", math.inf)
     state = None
     episode_start = np.ones((1,), dtype=bool)
     steps = 0
-    terminated = False
+    terminated = truncated = False
     reason = None
-    for k in range(n):
+    while steps < n and not (terminated or truncated):
         action, state = policy.predict(
             obs, state=state, episode_start=episode_start, deterministic=True
         )
         episode_start = np.zeros((1,), dtype=bool)
         obs, _, terminated, truncated, info = env.step(action)
-        if terminated and not np.all(np.isfinite(info["tracking_error"])):
-            reason = info.get("termination_reason")  # the step never completed: not scored
-            break
-        e[k] = info["tracking_error"]
-        eps[k] = info["sync_error"]
-        if measured and "measured_q" in info:
-            q_m[k] = info["measured_q"]
-            rows[k] = info["scored_row"]
+        rows_e = info.get("substep_tracking_error")
+        if rows_e is None:
+            rows_e, rows_eps = info["tracking_error"][None], info["sync_error"][None]
+            rows_q, rows_k = info.get("measured_q"), info.get("scored_row")
+            if rows_q is not None:
+                rows_q, rows_k = rows_q[None], np.array([rows_k])
         else:
+            rows_eps = info["substep_sync_error"]
+            rows_q, rows_k = info.get("substep_measured_q"), info.get("substep_scored_row")
+        done = np.all(np.isfinite(rows_e), axis=1)  # a step the backend never completed: NaN
+        rows_e, rows_eps = rows_e[done], rows_eps[done]
+        m = min(len(rows_e), n - steps)
+        e[steps : steps + m], eps[steps : steps + m] = rows_e[:m], rows_eps[:m]
+        if m and rows_q is None:  # the env gives no measured angles
             measured = False
+        elif m and measured:
+            q_m[steps : steps + m] = np.asarray(rows_q)[done][:m]
+            rows[steps : steps + m] = np.asarray(rows_k)[done][:m]
+        if record:
+            actions[steps : steps + m] = action
+        steps += m
+        torque = info.get("torque")
+        if torque is not None:
+            top = float(np.max(np.abs(torque)))
+            peak = max(peak, top)
+            saturated += top >= full_scale * (1.0 - 1e-9)
         c = info.get("closure_error_m")
         if c is not None and math.isfinite(c):
             closure_max = c if closure_max is None else max(closure_max, c)
-        if record:
-            actions[k] = action
-            q_true[k] = base.reference.q[k + 1] - e[k]
-        steps = k + 1
         if terminated or truncated:
             reason = info.get("termination_reason")
-            break
+    periods = steps
     e_m = base.reference.q[rows] - q_m if measured else e  # same instants, measured angles
     eps_m = e_m - e_m[:, [1, 2, 3, 0]]  # eq 7
     # a lead-in (the task's lead_steps: the approach onto a moving start) is run, not scored
     lead = min(int(getattr(getattr(base, "task", None), "lead_steps", 0) or 0), steps)
-    if lead:
-        e, eps, e_m, eps_m = (x[lead:steps] for x in (e, eps, e_m, eps_m))
-        steps -= lead
-    else:
-        e, eps = e[:steps], eps[:steps]
+    e, eps, e_m, eps_m = (x[lead:steps] for x in (e, eps, e_m, eps_m))
+    steps -= lead
     trace = None
     if record:
         ref = base.reference
         s = slice(lead + 1, lead + steps + 1)
         trace = EpisodeTrace(
-            ref.t[s], ref.q[s], q_true[lead : lead + steps], e, eps, actions[lead : lead + steps]
+            ref.t[s],
+            ref.q[s],
+            ref.q[s] - e,
+            e,
+            eps,
+            actions[lead : lead + steps],
         )
     return EpisodeResult(
         steps=steps,
-        duration_s=steps * base.dt,
+        duration_s=steps * control_dt,
         tracking_rmse_deg=np.degrees(rmse(e)).tolist() if steps else [math.nan] * 4,
         sync_rmse_deg=np.degrees(rmse(eps)).tolist() if steps else [math.nan] * 4,
         max_closure_error_mm=None if closure_max is None else closure_max * 1e3,
@@ -213,10 +241,9 @@ def run_episode(
         termination_reason=reason,
         wall_s=time.perf_counter() - start,
         trace=trace,
-        measured_tracking_rmse_deg=np.degrees(rmse(e_m[:steps])).tolist()
-        if measured and steps
-        else None,
-        measured_sync_rmse_deg=np.degrees(rmse(eps_m[:steps])).tolist()
-        if measured and steps
-        else None,
+        measured_tracking_rmse_deg=np.degrees(rmse(e_m)).tolist() if measured and steps else None,
+        measured_sync_rmse_deg=np.degrees(rmse(eps_m)).tolist() if measured and steps else None,
+        authority=auth.as_dict() if hasattr(auth, "as_dict") else None,
+        peak_torque_nm=peak if math.isfinite(peak) else None,
+        saturated_fraction=saturated / periods if periods and math.isfinite(peak) else None,
     )

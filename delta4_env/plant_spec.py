@@ -16,12 +16,11 @@ import hashlib
 import math
 from pathlib import Path
 
-import numpy as np
-
 from delta4_env import disturbances as dist_mod
 from delta4_env import presets
 from delta4_env.backends.base import PlantConfig
 from delta4_env.description import RobotDescription
+from delta4_env.episode import episode_plant  # the one rule (env, vector engine, emulator)
 
 #: Bytes of UTF-8 a plant label may take (HELLO_ACK's plant_label field).
 LABEL_MAX = 64
@@ -37,17 +36,6 @@ SEED_RULE = (
     "seed-rule/1 numpy.random.default_rng(seed): first ripple_phase = uniform(0, 2pi, 4) if "
     "drawn; then angle noise normal(0, std, 4) per encoder sample"
 )
-
-
-def episode_plant(
-    plant: PlantConfig, dist: dist_mod.Disturbances, rng: np.random.Generator
-) -> PlantConfig:
-    """``plant`` with this episode's draws from ``rng`` (:data:`SEED_RULE`): the torque-ripple
-    phases, when ``dist`` leaves them to the seed (``ripple_phase=None``) and there is ripple."""
-    if dist.ripple_phase is None and any(plant.ripple_amplitude):
-        phases = tuple(rng.uniform(0.0, 2.0 * math.pi, 4).tolist())
-        return dataclasses.replace(plant, ripple_phase=phases)
-    return plant
 
 
 def _description_text(desc: RobotDescription) -> str:

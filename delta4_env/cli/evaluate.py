@@ -6,6 +6,9 @@ With ``--json`` stdout holds exactly one JSON object::
      "sync_rmse_deg": [4], "max_closure_error_mm", "terminated", "wall_s", ...}
 
 (extra keys: "seed", "disturbance", "fault", "payload_kg", "gains", "termination_reason",
+"authority" (the torque authority the figures were obtained under: ``{"name", "torque_nm"}``),
+"peak_torque_nm" (the largest |torque| commanded), "saturated_fraction" (of the steps with a
+joint at the authority's full scale),
 "video" (with ``--video``: the file, its duration and frame rate), "link" (a backend's
 diagnostics when it has any, e.g. the serial link's frame counts)). A number that does not
 exist (no step completed) is ``null``, never a bare NaN.
@@ -83,6 +86,10 @@ def _finite(values: list[float]) -> list[float | None]:
     return [v if math.isfinite(v) else None for v in values]
 
 
+def _round(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else round(value, 6)
+
+
 def run(args: argparse.Namespace) -> int:
     from delta4_env.env import Delta4TrackEnv
     from delta4_env.evaluation import run_episode
@@ -116,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         env.close()
     record = {
         "controller": args.controller,
-        "trajectory": env.trajectory.name,
+        "trajectory": env.task.label,
         "backend": args.backend,
         "duration_s": round(result.duration_s, 9),
         "steps": result.steps,
@@ -140,6 +147,9 @@ def run(args: argparse.Namespace) -> int:
         "payload_kg": args.payload,
         "gains": args.gains,
         "termination_reason": result.termination_reason,
+        "authority": result.authority,
+        "peak_torque_nm": _round(result.peak_torque_nm),
+        "saturated_fraction": _round(result.saturated_fraction),
     }
     if link:
         record["link"] = link

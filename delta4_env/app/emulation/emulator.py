@@ -7,12 +7,14 @@ answers every frame and runs its 1 kHz tick on the emulator's monotonic clock.
 
 Physics is *tick-clocked*, as on the rig (docs/protocol.md section 7): at every tick the plant
 (:mod:`.plant`: physics, drives, encoders) is advanced one period under the torque the MCU
-outputs (the last fresh command, held), then the encoders are sampled and the MCU's tick runs
-(watchdog, limits, e-stop, drive alarms). While the servo-on lines are off the robot is held by
-its brakes (the plant does not move, its velocity is zero), so a disabled or faulted rig stays
-where it stopped. A late emulator catches up at most ten periods at once. Frames never step the
-plant; an EPISODE frame (the episode seed, docs/protocol.md section 18) goes to the plant, never
-to the MCU.
+outputs (the last fresh command, held) plus the torque of the holding brakes (:mod:`.brake`,
+``brake="real"`` or ``"none"``, commanded by the MCU's brake output: no implicit brake at
+servo-off), then the encoders are sampled and the MCU's tick runs (watchdog, limits, e-stop,
+drive alarms). Until the first servo-on the arms rest on their support at ``q0`` (the
+operator's, before commissioning); from then on gravity acts whatever the MCU does. A late
+emulator catches up at most ten periods at once. Frames never step the plant; an EPISODE frame
+(the episode seed, docs/protocol.md section 18) goes to the plant, never to the MCU.
+``log=PATH`` writes one CSV row per tick (:mod:`.tick_log`).
 """
 
 from __future__ import annotations
@@ -28,10 +30,13 @@ import tty
 
 import numpy as np
 
+from delta4_env.app.emulation.brake import BrakeSpec, brake_spec
 from delta4_env.app.emulation.faults import FaultConfig, FaultInjector, FaultStats
 from delta4_env.app.emulation.mcu import IN_ALARM_1, IN_ENCODER_ERROR, IN_ESTOP, McuConfig, McuCore
 from delta4_env.app.emulation.mcu_select import make_mcu
-from delta4_env.app.emulation.plant import EmulatedPlant, EpisodeFilter, plant_report
+from delta4_env.app.emulation.plant import EmulatedPlant, EpisodeFilter
+from delta4_env.app.emulation.plant import plant_report as report_of
+from delta4_env.app.emulation.tick_log import TickLog
 from delta4_env.backends.base import Backend
 from delta4_env.backends.serial.protocol import McuState
 from delta4_env.description import RobotDescription
@@ -80,15 +85,26 @@ class Emulator:
         count_instructions: bool = False,
         spec: PlantSpec | None = None,
         record: bool = False,
+        brake: str | BrakeSpec | None = "real",
+        log: str | None = None,
+        plant_report: tuple[str, int] | None = None,
     ) -> None:
         self.backend = backend
         self.description = description
-        self.config = config or McuConfig.from_description(
+        bspec = brake_spec(brake) if isinstance(brake, str) else brake
+        base = config or McuConfig.from_description(
             description, backend.control_dt, watchdog_periods
         )
         #: the robot behind the board; ``spec`` names it (None: ``backend`` as it is)
-        self.plant = EmulatedPlant(backend, description, self.config, spec, q0, record)
-        self.plant_report = plant_report(self.plant)  # (label, hash), HELLO_ACK's plant report
+        self.plant = EmulatedPlant(backend, description, base, spec, q0, record, brake=bspec)
+        #: (label, hash), HELLO_ACK's plant report (``plant_report`` overrides the plant's own)
+        self.plant_report = plant_report or report_of(self.plant)
+        label, phash = self.plant_report
+        self.config = dataclasses.replace(  # the board reports the plant and its brake
+            base, brake=bspec is not None, simulated=True, plant_label=label, plant_hash=phash
+        )
+        self.plant.config = self.config
+        self.brake = self.plant.brake
         self._episodes = EpisodeFilter()
         self.dt = self.config.control_dt
         self._period_us = self.config.period_us
@@ -102,6 +118,7 @@ class Emulator:
         )
         self._count = count_instructions and self.mcu.kind == "thumb"
         self._tick_instr_max: int | None = None
+        self._log = TickLog(log) if log else None
         self.inputs = 0
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no CR/LF translation, before anyone opens it
@@ -194,8 +211,8 @@ class Emulator:
         plant = self.plant
         servo = mcu.servo_on
         try:
-            plant.advance(servo, mcu.torque)
-            if servo:
+            coil = bool(getattr(mcu, "brake_released", servo))
+            if plant.advance(servo, mcu.torque, coil):
                 self._plant_steps += 1
         except Exception:  # a diverged plant is a rig fault, not an emulator crash
             self._send(mcu.plant_fault(now_us))
@@ -204,6 +221,18 @@ class Emulator:
             frames = _split(out)
             plant.saw_output(frames)
             self._send_frames(frames)
+        if self._log is not None:
+            st = mcu.status()
+            self._log.row(
+                now_us * 1e-6,
+                st.state,
+                st.mode,
+                st.brake,
+                st.brake_released,
+                plant.brake.gripping,
+                self.backend.joint_state()[0],
+                mcu.torque,
+            )
         self._ticks += 1
         if self._last_tick_us is not None:
             late = ((now_us - self._last_tick_us) & 0xFFFFFFFF) - self._period_us
@@ -285,10 +314,12 @@ class Emulator:
     kill = stop  # the MCU vanishes: same effect on the host as pulling the USB cable
 
     def close(self) -> None:
-        """Stop, then close the MCU and the backend."""
+        """Stop, then close the MCU, the backend and the log."""
         self.stop()
         self.mcu.close()
         self.backend.close()
+        if self._log is not None:
+            self._log.close()
 
     def _close_fds(self) -> None:
         with self._lock:

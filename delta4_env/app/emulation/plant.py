@@ -3,7 +3,8 @@
 :class:`EmulatedPlant` is what the emulator's board is wired to. At every tick
 (:mod:`.emulator`) it advances the physics one period under the torque the MCU outputs, through
 the same drive chain and actuator fault as the simulation (:mod:`delta4_env.actuators`; the
-fault's clock is the episode's), then samples the encoders: the board's timer counts at the
+fault's clock is the episode's), plus the torque of the holding brakes (:mod:`.brake`, commanded
+by the MCU's brake output), then samples the encoders: the board's timer counts at the
 preset's counts per revolution (:meth:`McuConfig.timer_counts`), with the preset's angle noise.
 The MCU differences the counts for the velocity, exactly as the simulation's sensor model does
 (:class:`delta4_env.disturbances.SensorModel`); ``tests/test_hil_agreement.py`` holds the two
@@ -28,6 +29,7 @@ import numpy as np
 
 from delta4_env import kinematics
 from delta4_env.actuators import DriveChain
+from delta4_env.app.emulation.brake import BrakeModel, BrakeSpec
 from delta4_env.app.emulation.mcu_config import McuConfig
 from delta4_env.backends.base import Backend, PlantConfig
 from delta4_env.backends.serial.episode import (
@@ -112,6 +114,8 @@ class EmulatedPlant:
 
     ``spec`` names the plant (None: ``backend`` as it is, e.g. a toy plant). ``record`` keeps
     the true joint angles of every tick since the current episode started (:attr:`truth`).
+    ``brake`` is the joints' holding brake (None: none; the arms then rest on their support at
+    ``q0`` until the first servo-on).
     """
 
     def __init__(
@@ -122,6 +126,7 @@ class EmulatedPlant:
         spec: PlantSpec | None = None,
         q0: np.ndarray | None = None,
         record: bool = False,
+        brake: BrakeSpec | None = None,
     ) -> None:
         self.backend = backend
         self.description = description
@@ -143,7 +148,9 @@ class EmulatedPlant:
         backend.reset(q, np.zeros(4), pose)
         self._q0, self._pose0 = q, pose
         self._pose = pose
-        self._braked = True
+        self.brake = BrakeModel(brake, config.control_dt, q)
+        self._supported = brake is None  # no brake: on their support until the first servo-on
+        self._servo = False
         #: held still (not integrated) from a RESTART until the MCU's first command
         self.held = False
         self._commands_mark = 0
@@ -157,34 +164,44 @@ class EmulatedPlant:
         self._truth: list[np.ndarray] = []
 
     # ---- the tick -------------------------------------------------------------------------
-    def advance(self, servo_on: bool, torque: tuple[float, ...]) -> None:
-        """One period under the MCU's output ``torque`` (N*m); while the servo-on lines are off
-        the brakes hold the robot (it does not move, its velocity is zero). Raises whatever
-        the physics raises (the emulator reports it as a PLANT fault)."""
-        if self.held:
-            return
-        if not servo_on:
-            self._braked = True
-            return
+    def advance(self, servo_on: bool, torque: tuple[float, ...], coil: bool) -> bool:
+        """One period under the MCU's output ``torque`` (N*m; none while the servo-on lines are
+        off) plus the brakes' torque for the brake coil state ``coil`` (energised: released);
+        gravity acts from the first servo-on whatever the MCU does. True if the physics was
+        stepped (not before the first servo-on without brakes, nor while held after a
+        RESTART). Raises whatever the physics raises (the emulator reports it as a PLANT
+        fault)."""
+        if self.held:  # the coil's clock runs (the disc lets go as on the rig), nothing moves
+            self.brake.torque(coil, self.backend.joint_state()[0], np.zeros(4))
+            return False
+        if servo_on:
+            self._supported = False
+        if self._supported:
+            return False
         backend = self.backend
-        if self._braked:  # the brake held the robot still until now
-            self._place(np.zeros(4))
-            self._braked = False
-            self.drive.reset()
-        tau = np.asarray(torque, dtype=float)
+        q, dq = backend.joint_state()
+        if servo_on:
+            if not self._servo:  # the drives come on: their chain starts afresh
+                self.drive.reset()
+            tau = np.asarray(torque, dtype=float)
+            k = self.episode_step
+            fault = self._fault
+            if fault is not None and k is not None and k * self.config.control_dt >= fault.start:
+                tau = tau.copy()
+                tau[fault.joint] *= fault.scale
+            if self.drive.active:
+                tau = self.drive(tau)
+        else:
+            tau = np.zeros(4)
+        self._servo = servo_on
         k = self.episode_step
-        fault = self._fault
-        if fault is not None and k is not None and k * self.config.control_dt >= fault.start:
-            tau = tau.copy()
-            tau[fault.joint] *= fault.scale
-        if self.drive.active:
-            tau = self.drive(tau)
-        backend.step(tau)
+        backend.step(tau + self.brake.torque(coil, q, dq))
         self.steps += 1
         if k is not None:
             self.episode_step = k + 1
         if self.record and k is not None:
             self._truth.append(backend.joint_state()[0])
+        return True
 
     def timer_counts(self) -> list[int]:
         """The board's encoder timers now: the true angles, the preset's angle noise."""
@@ -195,7 +212,7 @@ class EmulatedPlant:
 
     def _place(self, dq: np.ndarray, plant: PlantConfig | None = None) -> None:
         """Re-place the physics where it is (joints, velocity ``dq``), optionally with a new
-        plant: an episode's draws, or a brake's release (velocity zero)."""
+        plant: an episode's draws."""
         q, _ = self.backend.joint_state()
         pose, _ = kinematics.forward(self.description, q, self._pose)
         self._pose = pose
@@ -214,12 +231,14 @@ class EmulatedPlant:
         if frame.restart:
             self.backend.reset(self._q0, np.zeros(4), self._pose0, plant=plant)
             self._pose = self._pose0
-            self._braked = True
+            self.brake.lock = np.asarray(self._q0, dtype=float).copy()  # the disc, where it is
+            self._supported = self.brake.spec is None  # no brake: on the support again
+            self.drive.reset()
             self.held = True
             self._commands_mark = torque_commands
         elif plant != self.backend.plant:
             _, dq = self.backend.joint_state()
-            self._place(np.zeros(4) if self._braked else dq, plant)
+            self._place(dq, plant)
         self.episodes += 1
         self.episode_step = None
         self._start_tick = None

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env.backends.analytic.model import gravity_torque
 from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.backends.serial.approach import approach, approach_reference
 from delta4_env.backends.serial.approach import warm_up as warm_up_approach
@@ -48,6 +49,7 @@ from delta4_env.backends.serial.link import LinkError
 from delta4_env.backends.serial.onboard import OnboardRun, OnboardSteps
 from delta4_env.backends.serial.protocol import (
     LATCHED_FAULTS,
+    Brake,
     EstopReason,
     Fault,
     McuState,
@@ -72,6 +74,9 @@ class Lifecycle(enum.Enum):
 
 
 APPROACH_ATTEMPTS = 3  # reset's move to the start, restarted after a watchdog trip (host stall)
+GRAVITY_FF_LIMIT = 0.95  # N*m: ENABLE's gravity, inside the MCU's bound (gravity_limit 1.0)
+STOP_WAIT = 1.0  # s: ENABLE retried while the MCU's controlled stop runs (~0.2-0.5 s)
+BRAKE_WAIT = 0.5  # s: the brake's release (40 ms announced) under the hold
 
 
 def _watchdog_only(exc: McuStoppedError) -> bool:
@@ -106,6 +111,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         spin: float = 3e-4,
         busy_wait: bool = False,
         history: int = 200_000,
+        gravity_feedforward: bool = True,
     ) -> None:
         super().__init__(plant, control_dt, substeps, render_mode=render_mode)
         if substeps != 1:
@@ -129,6 +135,9 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
         self.busy_wait = bool(busy_wait)
+        # ENABLE's gravity from the description's model (False: a plant without gravity, such as
+        # the emulator's toy integrator; the MCU's hold then takes the load up by its integral)
+        self.gravity_feedforward = bool(gravity_feedforward)
         self.safety = SafetyLimits.from_description(description, torque_scale=torque_scale)
         self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
@@ -136,6 +145,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         #: the plant the MCU reported at the handshake (None: a protocol without the report)
         self.mcu_plant: McuPlant | None = None
         self._final: tuple[np.ndarray, np.ndarray] | None = None  # see _end_of_reference
+        self.hold_torque = np.zeros(4)  # the MCU's hold when the brake released (N*m)
         self.last_error: str | None = None
         self.stop_reason: str | None = None
         self.safety_flags = 0
@@ -163,18 +173,13 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         desc = load() if description is None else description
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
-    def set_onboard_law(
-        self, params: Any, lead: int = 200, hold_periods: int = 5, ramp_periods: int = 50
-    ) -> None:
+    def set_onboard_law(self, params: Any, lead: int = 200, hold_periods: int = 5) -> None:
         """Run ``params`` (a :class:`~.law.LawParams`, None: the host's torques) on the MCU
         from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
         (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead: a host stall up to
-        about lead + hold_periods ms costs nothing."""
-        self._onboard = (
-            None
-            if params is None
-            else OnboardRun(self._ch, params, lead, hold_periods, ramp_periods)
-        )
+        about lead + hold_periods ms costs nothing; a longer one ends in the MCU's controlled
+        stop (BUFFER_UNDERRUN)."""
+        self._onboard = None if params is None else OnboardRun(self._ch, params, lead, hold_periods)
 
     # ---- lifecycle -----------------------------------------------------------------------
     @property
@@ -230,7 +235,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
             st = self.acknowledge_faults()
         if st.mcu_state == McuState.IDLE:
             raise BackendError("activate() refused: the MCU lost the session, call reconnect()")
-        st = self._command(MsgType.ENABLE)
+        st = self._enable()
         if st.mcu_state != McuState.ENABLED:
             raise BackendError(
                 f"MCU refused ENABLE (state {McuState(st.mcu_state).name}, reply "
@@ -238,6 +243,44 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
             )
         self._state = Lifecycle.ACTIVE
         self.clock.restart()
+
+    def _enable(self) -> Message:
+        """ENABLE with the model's gravity at the measured pose (the MCU's hold preloads it),
+        retried while a controlled stop still runs (NOT_READY); then wait for the brake to
+        release under the hold (docs/protocol.md 8b): TORQUE is NOT_READY until then."""
+        q, _ = self.joint_state()
+        g = np.zeros(4)
+        if self.gravity_feedforward:
+            g = np.clip(gravity_torque(self.description, q), -GRAVITY_FF_LIMIT, GRAVITY_FF_LIMIT)
+        end = time.perf_counter() + STOP_WAIT
+        while True:
+            st = self._ch.command(MsgType.ENABLE, self._retry, gravity=[float(x) for x in g])
+            if st.reply != Reply.NOT_READY or time.perf_counter() > end:
+                break
+            time.sleep(0.01)
+        if st.mcu_state != McuState.ENABLED:
+            return st
+        end = time.perf_counter() + BRAKE_WAIT
+        while st.brake not in (Brake.RELEASED, Brake.NONE) and st.mcu_state == McuState.ENABLED:
+            if time.perf_counter() > end:
+                raise BackendError(f"the MCU's brake did not release within {BRAKE_WAIT:.1f} s")
+            time.sleep(0.005)
+            st = self._poll()
+        self.hold_torque = np.asarray(st.tau_applied, dtype=float)
+        return st
+
+    def poll(self) -> Message:
+        """A fresh STATE (HEARTBEAT): in the hold after :meth:`activate` (no TORQUE sent) it
+        keeps the hold's watchdog fed and reports the hold's torque, mode and brake; it never
+        feeds the torque watchdog. For bring-up checks (docs/hardware-bringup.md, step 9)."""
+        if self._state == Lifecycle.UNCONFIGURED:
+            raise BackendError("poll(): backend not configured")
+        return self._poll()
+
+    @property
+    def mcu_info(self) -> McuInfo | None:
+        """What the MCU announced at the handshake: limits, brake, the plant behind it."""
+        return self.info
 
     def acknowledge_faults(self) -> Message:
         """Acknowledge latched MCU faults whose cause is gone (DISABLE in FAULT); INACTIVE only."""
@@ -251,7 +294,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         return st
 
     def deactivate(self) -> None:
-        """Disable the drives (zero torque): ACTIVE -> INACTIVE."""
+        """DISABLE: ACTIVE -> INACTIVE. The MCU ends in its controlled stop (braked at
+        standstill, or a powered hold without a brake: docs/protocol.md 8b), not at once."""
         if self._state == Lifecycle.INACTIVE:
             return
         self._require(Lifecycle.ACTIVE, "deactivate()")
@@ -427,7 +471,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         for attempt in range(1, APPROACH_ATTEMPTS + 1):
             self._approaching = True
             try:
-                approach(self, q_target, self.approach_speed or 0.3, settle, then)
+                approach(self, q_target, self.approach_speed or 0.3, settle, then, self.hold_torque)
                 return
             except McuStoppedError as exc:
                 if not _watchdog_only(exc) or attempt == APPROACH_ATTEMPTS:
@@ -575,6 +619,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend)
         return max(0.01, 5 * self.control_dt)
 
     def _command(self, type_: MsgType) -> Message:
+        if type_ == MsgType.ENABLE:
+            return self._enable()
         return self._ch.command(type_, retry=self._retry)
 
     def _poll(self) -> Message:

@@ -35,6 +35,7 @@ from delta4_env.backends.serial.protocol import (
     HEADER_SIZE,
     SYNC,
     McuState,
+    Mode,
     MsgType,
     crc32,
     encode,
@@ -48,6 +49,7 @@ SIZE = PAYLOAD.size  # 9
 FRAME_SIZE = HEADER_SIZE + SIZE + CRC.size  # 19
 PREFIX = SYNC + bytes([SIZE, EPISODE])  # what starts every EPISODE frame
 START_NOW = 0xFFFFFFFF
+STOP_WAIT = 1.0  # s: the longest controlled stop awaited before a RESTART (~0.2-0.5 s)
 START_LATER = 0xFFFFFFFE
 SEED_GIVEN = 1
 RESTART = 2
@@ -105,7 +107,7 @@ def plant_of(info: Any) -> McuPlant | None:
     """The plant report of a handshake's :class:`~.channel.McuInfo` (None: the MCU speaks a
     protocol without one)."""
     simulated = getattr(info, "simulated", None)
-    if simulated is None:
+    if simulated is None or getattr(info, "version", 4) < 4:
         return None
     label = getattr(info, "plant_label", "")
     if isinstance(label, bytes):
@@ -208,9 +210,19 @@ class EpisodeStart:
                 self.deactivate()  # type: ignore[attr-defined]
             else:
                 self._command(MsgType.DISABLE)  # type: ignore[attr-defined]
+        self._await_stop()
         period = round(self.control_dt * 1e6)
         restart_plant(self._ch, seed, period, max(1.0, self._ch.timeout))
         return True
+
+    def _await_stop(self) -> None:
+        """Until the MCU's controlled stop (protocol v4, section 8b) is over: the plant is not
+        put back under a stop that still watches its brake."""
+        end = time.perf_counter() + STOP_WAIT
+        st = self._poll()  # type: ignore[attr-defined]
+        while getattr(st, "mode", Mode.OFF) == Mode.STOP and time.perf_counter() < end:
+            time.sleep(0.005)
+            st = self._poll()  # type: ignore[attr-defined]
 
     def _lead_in(self, episode: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The lead-in onto a start that moves (:func:`.approach.lead_in`), or None."""
