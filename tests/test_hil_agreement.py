@@ -93,9 +93,6 @@ def on_hil(mcu: str, plant: str, law: str, duration: float) -> tuple[float, floa
             lead_in=LEAD_IN,
         )
         try:
-            # protocol v3 has no plant report in HELLO_ACK (v4, issue 19, has): the emulator's,
-            # as it would report it, so that the host sends it the episode (seed, restart)
-            env.backend.mcu_plant = McuPlant(True, *emu.plant_report)
             policy = baselines.make_from_spec("ssmc", env.dt, env.description, None)
             if law == "mcu":
                 policy = on_mcu_policy(policy, env.backend)
@@ -133,10 +130,11 @@ def test_mcu_encoders_are_the_env_sensor_model(plant: str) -> None:
     for k, q in enumerate(q_true):
         counts = cfg.timer_counts(q)
         mcu.tick(k * 1000, counts, 0)
+        q_env, dq_env = np.zeros(4), np.zeros(4)
         if prev is None:
-            q_env, _ = _kernels.measure(q, z, z, z, sensors.resolution, z, 0.0)
+            _kernels.measure_into(q, z, z, z, sensors.resolution, z, 0.0, q_env, dq_env)
         else:
-            q_env, dq_env = _kernels.measure(q, z, z, z, sensors.resolution, prev, DT)
+            _kernels.measure_into(q, z, z, z, sensors.resolution, prev, DT, q_env, dq_env)
             dq_mcu = np.array(mcu.dq)
             np.testing.assert_allclose(dq_mcu, dq_env, rtol=2e-6, atol=1e-6)
         q_mcu = np.array(mcu.counts, dtype=float) * cfg.resolution
@@ -292,12 +290,13 @@ def test_a_serial_run_is_labelled_with_what_the_mcu_reported() -> None:
     with hil("python", "none") as emu:
         env = Delta4TrackEnv(duration=0.1, backend=f"serial:{emu.device}")
         try:
-            env.backend.configure()
-            assert plant_label(env, args).startswith("plant not reported by the MCU (protocol v")
-            env.backend.mcu_plant = McuPlant(True, *emu.plant_report)
+            env.backend.configure()  # protocol v4: HELLO_ACK's plant report, the emulator's
+            assert env.backend.mcu_plant == McuPlant(True, *emu.plant_report)
             assert (
                 plant_label(env, args) == f"emulated none (plant hash 0x{emu.plant_report[1]:08x})"
             )
+            env.backend.mcu_plant = None  # an MCU of a protocol without the report
+            assert plant_label(env, args).startswith("plant not reported by the MCU (protocol v")
             env.backend.mcu_plant = McuPlant(False, "real rig", 0)
             assert plant_label(env, args) == "real rig"
         finally:
