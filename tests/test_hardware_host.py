@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
@@ -220,7 +221,9 @@ def test_safety_layer_limits_the_command(rig: Rig) -> None:
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     for _ in range(4):  # v4: the MCU rate-limits (0.5 N*m per TORQUE) on the way
         host.step(np.array([10.0, -10.0, 0.1, 0.0]))
-    part = 0.3 * DESC.peak_torque  # below the MCU's clamp (command_full_scale_torque)
+    # the safety layer's limit is torque_scale x the command's full scale (issue 18's authority),
+    # below the MCU's clamp (command_full_scale_torque)
+    part = 0.3 * DESC.command_full_scale_torque
     assert part < DESC.command_full_scale_torque
     _until(lambda: rig.emu.stats().torque_commands == 4)
     assert np.allclose(rig.emu.stats().applied_torque, [part, -part, 0.1, 0.0], atol=1e-6)
@@ -230,6 +233,9 @@ def test_safety_layer_limits_the_command(rig: Rig) -> None:
 
 def test_mcu_clamps_at_the_full_scale_torque(rig: Rig) -> None:
     host = rig.connect()
+    # the host's safety layer stops at the full scale too (issue 18's authority): lifted here,
+    # so that the MCU sees the command above its clamp
+    host.safety = dataclasses.replace(host.safety, torque=3.0)
     host.reset(np.zeros(4), np.zeros(4), np.zeros(4))
     for _ in range(4):  # v4: the MCU rate-limits (0.5 N*m per TORQUE) on the way
         host.step(np.array([3.0, -3.0, 0.1, 0.0]))
