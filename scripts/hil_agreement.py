@@ -35,9 +35,7 @@ import numpy as np
 import baselines
 from delta4_env import presets
 from delta4_env.app.emulation.plant import emulated_sensors
-from delta4_env.backends.serial.episode import McuPlant
 from delta4_env.backends.serial.onboard import on_mcu_policy
-from delta4_env.backends.serial.protocol import PROTOCOL_VERSION
 from delta4_env.env import Delta4TrackEnv
 from delta4_env.evaluation import run_episode
 from delta4_env.trajectories import LEAD_IN
@@ -115,8 +113,6 @@ def on_hil(args: argparse.Namespace, mcu: str, law: str, plant: str) -> dict[str
             backend=f"serial:{device}",
             lead_in=LEAD_IN,
         )
-        if PROTOCOL_VERSION < 4:  # no plant report in HELLO_ACK yet: the emulator's, by hand
-            env.backend.mcu_plant = McuPlant(True, plant, 0)
         try:
             return episode(env, args.controller, args.seed, law == "mcu")
         finally:

@@ -36,7 +36,7 @@ from delta4_env.app.emulation.emulator import Emulator
 from delta4_env.app.emulation.plant import emulated_config, emulated_sensors
 from delta4_env.backends.serial import backend as backend_mod
 from delta4_env.backends.serial import episode as episode_mod
-from delta4_env.backends.serial.episode import EpisodeFrame, McuPlant
+from delta4_env.backends.serial.episode import EpisodeFrame
 from delta4_env.backends.serial.onboard import on_mcu_policy
 from delta4_env.cli.hil import make_emulator_backend, make_plant_spec
 from delta4_env.env import Delta4TrackEnv
@@ -112,7 +112,6 @@ def on_hil(
         env = Delta4TrackEnv(
             duration=args.duration, disturbance=args.plant, backend=f"serial:{emu.device}"
         )
-        env.backend.mcu_plant = McuPlant(True, *emu.plant_report)
         policy = baselines.make_from_spec(args.controller, env.dt, env.description, None)
         if args.law == "mcu":
             policy = on_mcu_policy(policy, env.backend)
