@@ -8,7 +8,9 @@ difference, the closure and joint limits of termination).
 
 Per reset, in this order (the env's and every batch's draws from the episode's generator):
 
-1. the task draws its reference (:meth:`delta4_env.tasks.base.Task.reset`);
+1. the task draws its reference (:meth:`delta4_env.tasks.base.Task.reset`; a single trajectory
+   draws nothing, so the plant's draws are then the generator's first, as an emulated plant
+   makes them from the episode seed: :data:`delta4_env.plant_spec.SEED_RULE`);
 2. :func:`episode_plant`: the motors' torque-ripple phases, drawn when the preset leaves them
    unknown (4 uniform draws in [0, 2 pi));
 3. :func:`start_state`: the reference's first sample, with the platform pose from forward
