@@ -17,6 +17,12 @@ docs/environment.md is the reference.
   stopped robot), a joint leaves its limits, or the task ends the episode, with
   ``info["termination_reason"]``; ``truncated`` at the end of the task's reference.
 
+``timing`` (:mod:`delta4_env.timing_model`): ``"ideal"`` (the simulators' convention) or
+``"serial"`` (a law on the host over the delta4 protocol: it acts on the state one period old,
+scored at that state's instant), a simulated backend only. ``info["measured_q"]`` and
+``info["scored_row"]``: the sensor model's angles and the reference row of their instant (what a
+rig scores; docs/hil-agreement.md).
+
 Per control period the env runs two numba kernels (:mod:`delta4_env._kernels`: command limits,
 then sensing, observation and termination), the drive chain when the preset has one, the
 backend's step and the task's reward; everything that depends only on the plant or the episode
@@ -25,6 +31,7 @@ is prepared at construction or reset (:mod:`delta4_env.episode`, the recipe the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -57,6 +64,7 @@ from delta4_env.errors import ArgumentError, BackendError, PhysicsError
 from delta4_env.safety import SafetyLimits
 from delta4_env.tasks import DEFAULT_TASK, Task, make_task
 from delta4_env.tasks.base import StepSignals
+from delta4_env.timing_model import DEFAULT_TIMING, StateDelay, TimingModel, errors_at, timing_model
 from delta4_env.trajectories import JointReference
 
 RENDER_FPS = 30.0  # frames per second of delta4's own video recorder (delta4_env.video)
@@ -87,6 +95,7 @@ class Delta4Env(StateCopies, gym.Env):
         render_mode: str | None = None,
         render_size: tuple[int, int] = (480, 360),
         backend_options: dict[str, Any] | None = None,
+        timing: str | TimingModel = DEFAULT_TIMING,
         **task_options: Any,
     ) -> None:
         super().__init__()
@@ -106,6 +115,7 @@ class Delta4Env(StateCopies, gym.Env):
             "render_mode": render_mode,
             "render_size": render_size,
             "backend_options": backend_options,
+            "timing": timing,
             **task_options,
         }
         control_hz = check_number(control_hz, "control_hz", 0.0, None, low_open=True, unit="Hz")
@@ -155,12 +165,22 @@ class Delta4Env(StateCopies, gym.Env):
             render_mode=render_mode,
             **(backend_options or {}),
         )
-        self._drive = DriveChain(self.disturbances, self.control_dt)
+        # a real robot (or its emulator) has its own sensors, drives and faults: none simulated
+        own = self.backend.simulated
+        simulated = self.disturbances if own else dist_mod.Disturbances()
+        self._drive = DriveChain(simulated, self.control_dt)
         if self._drive.active:
             warm_up_drive()
         self._sensors = dist_mod.SensorModel(self.description, self.disturbances)
-        if not self.backend.simulated:  # a real robot measures itself: no simulated sensors
+        if not own:
             self._sensors = dist_mod.SensorModel.none()
+        self.timing = timing_model(timing)
+        if self.timing.state_delay and not own:
+            raise ValueError(
+                f"timing {self.timing.name!r} is a simulation of the link: a real robot "
+                "(the serial backend) brings its own timing; use timing='ideal'"
+            )
+        self._delay = StateDelay(self.timing.state_delay)  # timing_model: the state's age
         extras = self.task.extra_bounds() if self.task.extra_size else None
         self.observation_space = observation.space(self.description, extras)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
@@ -173,7 +193,7 @@ class Delta4Env(StateCopies, gym.Env):
         self._obs_low, self._obs_high = self.observation_space.low, self.observation_space.high
         params = step_parameters(
             self.description,
-            self.disturbances,
+            self.disturbances if own else dataclasses.replace(self.disturbances, fault=None),
             self._sensors,
             self.safety,
             self.authority.torque,
@@ -225,7 +245,8 @@ class Delta4Env(StateCopies, gym.Env):
 
     def _start(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
         """Everything of :meth:`reset` after seeding (a copy replays it from a saved RNG)."""
-        ref = self.task.reset(self.np_random)
+        ref = self.task.reset(self.np_random)  # a single trajectory draws nothing: then the
+        # plant's draws are the generator's first, as an emulated rig makes them (SEED_RULE)
         plant = episode_plant(self.plant, self.disturbances, self.np_random)
         q0, dq0, pose0 = start_state(plant, self.description, ref)
         self.backend.reset(q0, dq0, pose0, plant=plant, seed=seed, reference=ref)
@@ -237,6 +258,7 @@ class Delta4Env(StateCopies, gym.Env):
         self._ended = False
         self._drive.reset()
         q, dq = self.backend.joint_state()
+        self._delay.reset(q, dq)
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, _, _, _, self._q_meas, self._dq_meas, _, _ = sense(
             q,
@@ -266,7 +288,9 @@ class Delta4Env(StateCopies, gym.Env):
         anything is stepped; finite values outside [-1, 1] are clipped to exactly the bound and
         flagged in ``info["action_clipped"]``. With ``frame_skip`` > 1 the reward is the mean
         of the periods' rewards, ``info`` is the last period's plus ``substep_tracking_error``
-        and ``substep_sync_error`` ((periods run, 4), rad) for the paper's metrics.
+        and ``substep_sync_error`` ((periods run, 4), rad) for the paper's metrics, and
+        ``substep_measured_q`` / ``substep_scored_row`` (each period's ``measured_q`` and
+        ``scored_row``).
         """
         if self._k < 0 or self._closed:
             what = "on a closed delta4 environment" if self._closed else "before reset()"
@@ -282,17 +306,21 @@ class Delta4Env(StateCopies, gym.Env):
             self._ended = terminated
             return obs, reward, terminated, not terminated and self._k >= self._steps, info
         total = 0.0
-        e_rows, eps_rows = [], []
+        e_rows, eps_rows, q_rows, k_rows = [], [], [], []
         for _ in range(self.frame_skip):
             obs, reward, terminated, info = self._period(a)
             total += reward
             e_rows.append(info["tracking_error"])
             eps_rows.append(info["sync_error"])
+            q_rows.append(info.get("measured_q", np.full(4, np.nan)))
+            k_rows.append(info.get("scored_row", 0))
             if terminated or self._k >= self._steps:
                 break
         self._ended = terminated
         info["substep_tracking_error"] = np.array(e_rows)
         info["substep_sync_error"] = np.array(eps_rows)
+        info["substep_measured_q"] = np.array(q_rows)
+        info["substep_scored_row"] = np.array(k_rows, dtype=np.int64)
         truncated = not terminated and self._k >= self._steps
         return obs, total / self.frame_skip, terminated, truncated, info
 
@@ -316,6 +344,8 @@ class Delta4Env(StateCopies, gym.Env):
         k = self._k = self._k + 1
         self._t = t = k * self.control_dt
         q, dq = backend.joint_state()
+        if self._delay:  # timing_model: the policy acts on an older state
+            q, dq = self._delay(q, dq)
         closure = backend.closure_error()
         q_noise, dq_noise = self._sensor_noise()
         obs, e, eps, e2, eps2, a2, q_meas, dq_meas, code, joint = sense(
@@ -331,11 +361,18 @@ class Delta4Env(StateCopies, gym.Env):
             clipped,
         )
         self._q_meas, self._dq_meas = q_meas, dq_meas
+        lag = self._delay.periods or backend.state_delay
+        if lag:  # a delayed state is scored at its own instant (timing_model)
+            e, eps, e2, eps2 = errors_at(self._ref_block[k - lag, :4], q)
         reward, terms = self.task.reward(k, StepSignals(e2, eps2, a2), backend)
         info: dict[str, Any] = {
             "t": t,
             "tracking_error": e,
             "sync_error": eps,
+            # what a rig can score, its encoders (the sensor model's angles), and the reference
+            # row of the state's instant: evaluation.run_episode's measured RMSEs
+            "measured_q": q_meas,
+            "scored_row": k - lag,
             "closure_error_m": closure,
             "action_clipped": status == FLAG_CLIPPED,
             "safety_flags": flags,

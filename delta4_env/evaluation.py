@@ -6,8 +6,10 @@ the classical controllers of :mod:`baselines` and the RL agents alike, so both a
 the same code. RMSE is eq (37) over the whole run, in degrees (the unit of Tables 2 and 3):
 tracking per joint, synchronization per adjacent pair (1&2, 2&3, 3&4, 4&1; eps = H e, eq 7).
 Errors are taken from the true joint angles (the simulator's), not the measured ones, at every
-control period (also when the agent acts every ``frame_skip`` periods). Every result records
-the torque authority it was obtained under (:mod:`delta4_env.authority`).
+control period (also when the agent acts every ``frame_skip`` periods); the ``measured_*``
+figures are the same RMSEs from the env's sensor model (what a rig can score: its encoders;
+over the serial backend the two are the same). Every result records the torque authority it
+was obtained under (:mod:`delta4_env.authority`).
 """
 
 from __future__ import annotations
@@ -98,6 +100,9 @@ class EpisodeResult:
     termination_reason: str | None
     wall_s: float
     trace: EpisodeTrace | None = None
+    #: the RMSEs on the measured angles (the sensor model's; None: the env gives none)
+    measured_tracking_rmse_deg: list[float] | None = None
+    measured_sync_rmse_deg: list[float] | None = None
     #: The torque authority of the run (``{"name": "rig", "torque_nm": 1.3}``), None if the env
     #: does not say.
     authority: dict[str, Any] | None = None
@@ -109,6 +114,15 @@ class EpisodeResult:
     @property
     def mean_tracking_deg(self) -> float:
         return float(np.mean(self.tracking_rmse_deg))
+
+    @property
+    def mean_measured_tracking_deg(self) -> float:
+        """Tracking RMSE on the measured angles (the true one where there is none)."""
+        return float(np.mean(self.measured_tracking_rmse_deg or self.tracking_rmse_deg))
+
+    @property
+    def mean_measured_sync_deg(self) -> float:
+        return float(np.mean(self.measured_sync_rmse_deg or self.sync_rmse_deg))
 
     @property
     def mean_sync_deg(self) -> float:
@@ -147,6 +161,9 @@ def run_episode(
     n = base.reference.steps
     e = np.zeros((n, 4))
     eps = np.zeros((n, 4))
+    q_m = np.zeros((n, 4))  # the measured angles (info["measured_q"]) and their rows
+    rows = np.zeros(n, dtype=np.int64)
+    measured = True
     actions = np.zeros((n, 4)) if record else None
     closure_max: float | None = None
     peak = -math.inf
@@ -167,12 +184,21 @@ def run_episode(
         rows_e = info.get("substep_tracking_error")
         if rows_e is None:
             rows_e, rows_eps = info["tracking_error"][None], info["sync_error"][None]
+            rows_q, rows_k = info.get("measured_q"), info.get("scored_row")
+            if rows_q is not None:
+                rows_q, rows_k = rows_q[None], np.array([rows_k])
         else:
             rows_eps = info["substep_sync_error"]
+            rows_q, rows_k = info.get("substep_measured_q"), info.get("substep_scored_row")
         done = np.all(np.isfinite(rows_e), axis=1)  # a step the backend never completed: NaN
         rows_e, rows_eps = rows_e[done], rows_eps[done]
         m = min(len(rows_e), n - steps)
         e[steps : steps + m], eps[steps : steps + m] = rows_e[:m], rows_eps[:m]
+        if m and rows_q is None:  # the env gives no measured angles
+            measured = False
+        elif m and measured:
+            q_m[steps : steps + m] = np.asarray(rows_q)[done][:m]
+            rows[steps : steps + m] = np.asarray(rows_k)[done][:m]
         if record:
             actions[steps : steps + m] = action
         steps += m
@@ -186,17 +212,24 @@ def run_episode(
             closure_max = c if closure_max is None else max(closure_max, c)
         if terminated or truncated:
             reason = info.get("termination_reason")
-    e, eps = e[:steps], eps[:steps]
+    periods = steps
+    e_m = base.reference.q[rows] - q_m if measured else e  # same instants, measured angles
+    eps_m = e_m - e_m[:, [1, 2, 3, 0]]  # eq 7
+    # a lead-in (the task's lead_steps: the approach onto a moving start) is run, not scored
+    lead = min(int(getattr(getattr(base, "task", None), "lead_steps", 0) or 0), steps)
+    e, eps, e_m, eps_m = (x[lead:steps] for x in (e, eps, e_m, eps_m))
+    steps -= lead
     trace = None
     if record:
         ref = base.reference
+        s = slice(lead + 1, lead + steps + 1)
         trace = EpisodeTrace(
-            ref.t[1 : steps + 1],
-            ref.q[1 : steps + 1],
-            ref.q[1 : steps + 1] - e,
+            ref.t[s],
+            ref.q[s],
+            ref.q[s] - e,
             e,
             eps,
-            actions[:steps],
+            actions[lead : lead + steps],
         )
     return EpisodeResult(
         steps=steps,
@@ -208,7 +241,9 @@ def run_episode(
         termination_reason=reason,
         wall_s=time.perf_counter() - start,
         trace=trace,
+        measured_tracking_rmse_deg=np.degrees(rmse(e_m)).tolist() if measured and steps else None,
+        measured_sync_rmse_deg=np.degrees(rmse(eps_m)).tolist() if measured and steps else None,
         authority=auth.as_dict() if hasattr(auth, "as_dict") else None,
         peak_torque_nm=peak if math.isfinite(peak) else None,
-        saturated_fraction=saturated / steps if steps and math.isfinite(peak) else None,
+        saturated_fraction=saturated / periods if periods and math.isfinite(peak) else None,
     )

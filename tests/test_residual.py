@@ -416,7 +416,7 @@ def test_short_documented_command_reproduces_its_recorded_figure(tmp_path):
 
     meta = json.loads(metadata_path(DEFAULT_MODEL).read_text())
     rec = meta["reproduction"]
-    args = rec["command"].split()[1:] + ["--out", str(tmp_path / "run")]
+    args = [*rec["command"].split()[1:], "--out", str(tmp_path / "run")]
     assert main(args) == 0
     rows = (tmp_path / "run" / "eval.csv").read_text().splitlines()
     last = dict(zip(rows[0].split(","), rows[-1].split(","), strict=True))

@@ -21,7 +21,7 @@ def test_stratified_ci_brackets_the_iqm_and_resamples_within_tasks():
     assert lo <= rl_stats.iqm(x) <= hi
     # every resample keeps one half of its scores near 1 and half near 100: the IQM stays in
     # the gap between the tasks' values only if the resampling is stratified
-    assert 1.0 < lo and hi < 100.0
+    assert lo > 1.0 and hi < 100.0
 
 
 def test_probability_of_improvement():

@@ -14,6 +14,12 @@ x_effort are in ``info`` (``cost_tracking``, ``cost_sync``, ``cost_effort``).
 joint reference of each is computed once, at construction (IK eq 3 and its exact
 derivatives); each episode draws one from the env's seeded generator (a pool of one draws
 nothing, so a single trajectory's episodes are the same as ever).
+
+``lead_in`` (s, default 0): the episode starts at rest and joins the trajectory's moving start
+along the quintic a rig's approach ends with (:func:`delta4_env.trajectories.lead_in`); the
+lead-in's :attr:`TrackTask.lead_steps` steps are run but not scored
+(:func:`delta4_env.evaluation.run_episode`): a simulation that starts where a rig's approach
+ends, the one a serial episode is compared with (docs/hil-agreement.md).
 """
 
 from __future__ import annotations
@@ -27,7 +33,13 @@ import numpy as np
 from delta4_env.description import RobotDescription
 from delta4_env.errors import ArgumentError
 from delta4_env.tasks.base import DEG2, StepSignals, Task, bounded, check_weight
-from delta4_env.trajectories import JointReference, Trajectory, joint_reference, resolve
+from delta4_env.trajectories import (
+    JointReference,
+    Trajectory,
+    joint_reference,
+    resolve,
+    with_lead_in,
+)
 
 if TYPE_CHECKING:
     from delta4_env.backends.base import Backend
@@ -69,8 +81,13 @@ class TrackTask(Task):
         reward_weights: RewardWeights | dict[str, float] | None = None,
         band: float = DEFAULT_BAND_DEG,
         weights: Sequence[float] | None = None,
+        lead_in: float = 0.0,
     ) -> None:
         super().__init__(description, dt)
+        if isinstance(lead_in, bool) or not (
+            isinstance(lead_in, int | float) and 0.0 <= lead_in <= 10.0
+        ):
+            raise ArgumentError("lead_in", f"must be 0..10 s, got {lead_in!r}")
         specs = list(trajectory) if _is_pool(trajectory) else [trajectory]
         if not specs:
             raise ArgumentError(
@@ -87,14 +104,26 @@ class TrackTask(Task):
         w = self.reward_weights
         scale = DEG2 / (4.0 * self.band**2)  # mean over the joints, per band^2
         self._weights = (w.tracking * scale, w.sync * scale, w.effort / 4.0)
-        self._references = tuple(
+        refs = [
             joint_reference(
                 description, traj, float(traj.period if duration is None else duration), self.dt
             )
             for traj in self.pool
-        )
+        ]
+        leads = [0] * len(refs)
+        if lead_in:  # each reference preceded by its lead-in (none if it starts at rest)
+            for i, ref in enumerate(refs):
+                refs[i], leads[i] = with_lead_in(description, ref, self.dt, float(lead_in))
+        self._references = tuple(refs)
+        self._leads = tuple(leads)
         self._index = 0
         self._reference = self._references[0]
+
+    @property
+    def lead_steps(self) -> int:
+        """Steps of the current episode's lead-in before its trajectory's first sample (not
+        scored)."""
+        return self._leads[self._index]
 
     @classmethod
     def default_duration(cls) -> float:
