@@ -80,6 +80,7 @@ def ship(run: Path) -> None:
     src = run / f"seed_{seed}"
     shutil.copyfile(src / "final_model.zip", MODEL)
     meta = json.loads((src / "final_model.json").read_text())
+    META.write_text(json.dumps(meta, indent=2) + "\n")  # the model's own metadata, before scoring
     meta["script"] = "scripts/train_residual.sh"
     meta["shipped_as"] = f"median seed of {len(report['seeds'])} ({run.name}/report.json)"
     meta["eval_paper_circle"] = {
@@ -106,9 +107,10 @@ def block(meta: dict) -> str:
     ev = meta["eval_paper_circle"]["pybullet"]
     res, ssmc = ev["residual"], ev["ssmc"]
     auth = res["authority"]
+    shipped_as = meta.get("shipped_as", "seed " + str(meta["seed"]))
     lines = [
         BEGIN,
-        f"Shipped model (`agents/data/residual_ssmc.zip`, {meta.get('shipped_as', 'seed ' + str(meta['seed']))}), "
+        f"Shipped model (`agents/data/residual_ssmc.zip`, {shipped_as}), "
         f"paper circle, PyBullet, `paper-rig`, episode seed 0, authority {auth['name']} "
         f"({auth['torque_nm']} N·m): tracking / sync RMSE **{res['tracking_rmse_deg']:.4f} / "
         f"{res['sync_rmse_deg']:.4f} deg** against SSMC's {ssmc['tracking_rmse_deg']:.4f} / "

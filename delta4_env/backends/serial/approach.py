@@ -1,4 +1,11 @@
-"""Bringing a real robot to an episode's start: it cannot be placed there (docs/protocol.md 11)."""
+"""Bringing a real robot to an episode's start: it cannot be placed there (docs/protocol.md 11).
+
+A simulated episode starts on its reference, q_d(0) with q_d_dot(0), often moving (the circle
+does). A rig gets there the way a machine joins a moving path: a minimum-jerk move to a pose at
+rest (:func:`approach`, :func:`approach_reference`), then a *lead-in* (:func:`lead_in`), a
+quintic in joint space from rest to q_d(0), q_d_dot(0), q_d_ddot(0) at the episode's first tick,
+so the episode's law takes over on the reference and at its speed, as in the simulation.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +14,9 @@ from typing import Protocol
 import numpy as np
 
 from delta4_env.control.joint_pd import JointPD
+from delta4_env.trajectories import LEAD_IN, lead_in, lead_in_start
+
+__all__ = ["LEAD_IN", "approach", "approach_reference", "lead_in", "lead_in_start", "warm_up"]
 
 
 class _Steppable(Protocol):
@@ -29,11 +39,22 @@ def warm_up() -> None:
     JointPD(dt=1e-3, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01).torque(zero, zero, zero, zero)
 
 
-def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: float = 0.5) -> None:
+def approach(
+    robot: _Steppable,
+    q_target: np.ndarray,
+    speed: float,
+    settle: float = 0.5,
+    then: tuple[np.ndarray, np.ndarray] | None = None,
+    hold: np.ndarray | None = None,
+) -> None:
     """Move the joints to ``q_target`` under closed-loop joint PID at ``speed`` rad/s.
 
-    A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding;
-    every command goes through ``robot.step`` (safety layer, timing, watchdog).
+    A minimum-jerk ramp in joint space from where the robot is, then ``settle`` s of holding,
+    then the samples ``then`` = (q, dq) (n, 4) if given (a :func:`lead_in`); every command goes
+    through ``robot.step`` (safety layer, timing, watchdog). ``hold``: the torque the MCU's
+    hold outputs now (its gravity, N*m), added as a constant feed-forward so that the first
+    TORQUE takes over without a bump; the PID's integral takes up the change of gravity along
+    the move.
     """
     q_target = np.asarray(q_target, dtype=float)
     if q_target.shape != (4,) or not np.all(np.isfinite(q_target)):
@@ -46,11 +67,16 @@ def approach(robot: _Steppable, q_target: np.ndarray, speed: float, settle: floa
     # gentle gains (N*m/rad, N*m*s/rad, N*m/(rad*s)); gravity is taken up by the integral
     law = JointPD(dt=dt, kp=60.0, kd=1.5, ki=300.0, integral_limit=0.01)
     still = np.zeros(4)
+    ff = np.zeros(4) if hold is None else np.asarray(hold, dtype=float)
     for k in range(round((duration + settle) / dt)):
         s = min(1.0, k * dt / duration)
         blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)  # minimum jerk
         q, dq = robot.joint_state()
-        robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still))
+        robot.step(law.torque(q, dq, q0 + blend * (q_target - q0), still) + ff)
+    if then is not None:
+        for q_ref, dq_ref in zip(*then, strict=True):
+            q, dq = robot.joint_state()
+            robot.step(law.torque(q, dq, q_ref, dq_ref) + ff)
 
 
 def approach_reference(

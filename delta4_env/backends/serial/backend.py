@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from delta4_env.backends.analytic.model import gravity_torque
 from delta4_env.backends.base import Backend, Episode, PlantConfig, check_torque
 from delta4_env.backends.serial.approach import approach, approach_reference
 from delta4_env.backends.serial.approach import warm_up as warm_up_approach
@@ -43,10 +44,12 @@ from delta4_env.backends.serial.diagnostics import (
     StepMonitor,
     stop_cause,
 )
+from delta4_env.backends.serial.episode import EpisodeStart, McuPlant, plant_of
 from delta4_env.backends.serial.link import LinkError
 from delta4_env.backends.serial.onboard import OnboardRun, OnboardSteps
 from delta4_env.backends.serial.protocol import (
     LATCHED_FAULTS,
+    Brake,
     EstopReason,
     Fault,
     McuState,
@@ -71,6 +74,9 @@ class Lifecycle(enum.Enum):
 
 
 APPROACH_ATTEMPTS = 3  # reset's move to the start, restarted after a watchdog trip (host stall)
+GRAVITY_FF_LIMIT = 0.95  # N*m: ENABLE's gravity, inside the MCU's bound (gravity_limit 1.0)
+STOP_WAIT = 1.0  # s: ENABLE retried while the MCU's controlled stop runs (~0.2-0.5 s)
+BRAKE_WAIT = 0.5  # s: the brake's release (40 ms announced) under the hold
 
 
 def _watchdog_only(exc: McuStoppedError) -> bool:
@@ -78,7 +84,7 @@ def _watchdog_only(exc: McuStoppedError) -> bool:
     return bool(exc.flags & Fault.WATCHDOG) and not exc.flags & LATCHED_FAULTS & ~Fault.WATCHDOG
 
 
-class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
+class SerialBackend(McuView, OnboardSteps, LinkReporting, EpisodeStart, Backend):
     """The real rig (or its emulator) behind a serial port. Not thread-safe."""
 
     name = "serial"
@@ -105,6 +111,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         spin: float = 3e-4,
         busy_wait: bool = False,
         history: int = 200_000,
+        gravity_feedforward: bool = True,
     ) -> None:
         super().__init__(plant, control_dt, substeps, render_mode=render_mode)
         if substeps != 1:
@@ -128,10 +135,17 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self.reply_timeout = 0.6 * self.control_dt if reply_timeout is None else reply_timeout
         self.handshake_timeout = max(float(handshake_timeout), self.timeout)
         self.busy_wait = bool(busy_wait)
+        # ENABLE's gravity from the description's model (False: a plant without gravity, such as
+        # the emulator's toy integrator; the MCU's hold then takes the load up by its integral)
+        self.gravity_feedforward = bool(gravity_feedforward)
         self.safety = SafetyLimits.from_description(description, torque_scale=torque_scale)
         self._ch = McuChannel(port, baudrate, self.timeout, description.encoder_resolution)
         self._state = Lifecycle.UNCONFIGURED
         self.info: McuInfo | None = None
+        #: the plant the MCU reported at the handshake (None: a protocol without the report)
+        self.mcu_plant: McuPlant | None = None
+        self._final: tuple[np.ndarray, np.ndarray] | None = None  # see _end_of_reference
+        self.hold_torque = np.zeros(4)  # the MCU's hold when the brake released (N*m)
         self.last_error: str | None = None
         self.stop_reason: str | None = None
         self.safety_flags = 0
@@ -159,18 +173,13 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         desc = load() if description is None else description
         return cls(PlantConfig(desc), control_dt, port=port, **options)
 
-    def set_onboard_law(
-        self, params: Any, lead: int = 200, hold_periods: int = 5, ramp_periods: int = 50
-    ) -> None:
+    def set_onboard_law(self, params: Any, lead: int = 200, hold_periods: int = 5) -> None:
         """Run ``params`` (a :class:`~.law.LawParams`, None: the host's torques) on the MCU
         from the next reset on: ``step(tau)`` then sends ``tau`` as the residual torque
         (:mod:`.onboard`); the reference stays ``lead`` samples (ms) ahead: a host stall up to
-        about lead + hold_periods ms costs nothing."""
-        self._onboard = (
-            None
-            if params is None
-            else OnboardRun(self._ch, params, lead, hold_periods, ramp_periods)
-        )
+        about lead + hold_periods ms costs nothing; a longer one ends in the MCU's controlled
+        stop (BUFFER_UNDERRUN)."""
+        self._onboard = None if params is None else OnboardRun(self._ch, params, lead, hold_periods)
 
     # ---- lifecycle -----------------------------------------------------------------------
     @property
@@ -198,6 +207,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         self.info = self._ch.handshake(
             round(self.control_dt * 1e6), self.description.encoder_bits, self.handshake_timeout
         )
+        self.mcu_plant = plant_of(self.info) or self.mcu_plant
 
     def activate(self) -> None:
         """Enable the drives: INACTIVE -> ACTIVE. Refused while an e-stop is latched.
@@ -225,7 +235,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             st = self.acknowledge_faults()
         if st.mcu_state == McuState.IDLE:
             raise BackendError("activate() refused: the MCU lost the session, call reconnect()")
-        st = self._command(MsgType.ENABLE)
+        st = self._enable()
         if st.mcu_state != McuState.ENABLED:
             raise BackendError(
                 f"MCU refused ENABLE (state {McuState(st.mcu_state).name}, reply "
@@ -233,6 +243,44 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             )
         self._state = Lifecycle.ACTIVE
         self.clock.restart()
+
+    def _enable(self) -> Message:
+        """ENABLE with the model's gravity at the measured pose (the MCU's hold preloads it),
+        retried while a controlled stop still runs (NOT_READY); then wait for the brake to
+        release under the hold (docs/protocol.md 8b): TORQUE is NOT_READY until then."""
+        q, _ = self.joint_state()
+        g = np.zeros(4)
+        if self.gravity_feedforward:
+            g = np.clip(gravity_torque(self.description, q), -GRAVITY_FF_LIMIT, GRAVITY_FF_LIMIT)
+        end = time.perf_counter() + STOP_WAIT
+        while True:
+            st = self._ch.command(MsgType.ENABLE, self._retry, gravity=[float(x) for x in g])
+            if st.reply != Reply.NOT_READY or time.perf_counter() > end:
+                break
+            time.sleep(0.01)
+        if st.mcu_state != McuState.ENABLED:
+            return st
+        end = time.perf_counter() + BRAKE_WAIT
+        while st.brake not in (Brake.RELEASED, Brake.NONE) and st.mcu_state == McuState.ENABLED:
+            if time.perf_counter() > end:
+                raise BackendError(f"the MCU's brake did not release within {BRAKE_WAIT:.1f} s")
+            time.sleep(0.005)
+            st = self._poll()
+        self.hold_torque = np.asarray(st.tau_applied, dtype=float)
+        return st
+
+    def poll(self) -> Message:
+        """A fresh STATE (HEARTBEAT): in the hold after :meth:`activate` (no TORQUE sent) it
+        keeps the hold's watchdog fed and reports the hold's torque, mode and brake; it never
+        feeds the torque watchdog. For bring-up checks (docs/hardware-bringup.md, step 9)."""
+        if self._state == Lifecycle.UNCONFIGURED:
+            raise BackendError("poll(): backend not configured")
+        return self._poll()
+
+    @property
+    def mcu_info(self) -> McuInfo | None:
+        """What the MCU announced at the handshake: limits, brake, the plant behind it."""
+        return self.info
 
     def acknowledge_faults(self) -> Message:
         """Acknowledge latched MCU faults whose cause is gone (DISABLE in FAULT); INACTIVE only."""
@@ -246,7 +294,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return st
 
     def deactivate(self) -> None:
-        """Disable the drives (zero torque): ACTIVE -> INACTIVE."""
+        """DISABLE: ACTIVE -> INACTIVE. The MCU ends in its controlled stop (braked at
+        standstill, or a powered hold without a brake: docs/protocol.md 8b), not at once."""
         if self._state == Lifecycle.INACTIVE:
             return
         self._require(Lifecycle.ACTIVE, "deactivate()")
@@ -304,6 +353,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
     def _reset(self, episode: Episode) -> None:
         """Check the robot is near ``q`` (it cannot be placed there), then activate."""
         q = episode.q
+        self._final = None
         if self._state == Lifecycle.ERROR:
             raise BackendError(f"reset() refused in ERROR ({self.last_error}): call reconnect()")
         if self._onboard is not None and episode.reference is None:
@@ -318,15 +368,24 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
             self.clear_estop()  # the operator said the rig is safe (--clear-estop), once
             self._clear_estop_at_reset = False
             st = self._poll()
+        moves = self.reset_tolerance is not None and self.approach_speed is not None
+        if moves and self._restart_plant(episode.seed):  # an emulated plant: its power-on pose
+            st = self._poll()
+        led = False  # the robot joined the episode's start moving (a lead-in): keep going
         if self.reset_tolerance is not None:
             q = np.asarray(q, dtype=float)
             gap = np.abs(self._q - q)
-            if np.any(gap > self.reset_tolerance) and self.approach_speed is not None:
+            lead = self._lead_in(episode) if self.approach_speed is not None else None
+            if self.approach_speed is not None and (lead or np.any(gap > self.reset_tolerance)):
                 if was_active and st.mcu_state != McuState.ENABLED:
                     self._state = Lifecycle.INACTIVE
                 if self._state != Lifecycle.ACTIVE:
                     self.activate()
-                self.approach(q)
+                if lead:
+                    self.approach(lead[0][0], then=(lead[0], lead[1]))
+                    led = True
+                else:
+                    self.approach(q)
                 gap = np.abs(self._q - q)
             if np.any(gap > self.reset_tolerance):
                 if was_active:
@@ -338,11 +397,13 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                     f"{math.degrees(self.reset_tolerance):.2f} deg): move the robot there first, "
                     "or pass reset_tolerance=None"
                 )
-        if was_active and st.mcu_state != McuState.ENABLED:
-            self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
-        self.activate()
-        self.clock.restart()
-        self._last_send = None
+        if not led:
+            if was_active and st.mcu_state != McuState.ENABLED:
+                self._state = Lifecycle.INACTIVE  # e.g. the watchdog tripped between episodes
+            self.activate()
+            self.clock.restart()
+            self._last_send = None
+        self._episode_frame(episode.seed)  # the episode's first period begins with the next tick
 
     def _reset_onboard(self, episode: Episode) -> None:
         """Reset with the law on the MCU: enable, then one run whose reference is the move to
@@ -355,15 +416,24 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         if self._clear_estop_at_reset and st.mcu_state == McuState.ESTOP:
             self.clear_estop()
             self._clear_estop_at_reset = False
+        restarted = self.reset_tolerance is not None and self._restart_plant(episode.seed)
+        if restarted:
+            st = self._poll()  # an emulated plant: at its power-on pose, held until the run
         if self._state == Lifecycle.ACTIVE and st.mcu_state != McuState.ENABLED:
             self._state = Lifecycle.INACTIVE
         self.activate()
-        q0 = np.asarray(episode.reference.q[0], dtype=float)
+        ref = episode.reference
+        q0 = np.asarray(ref.q[0], dtype=float)
         speed = self.approach_speed or 0.3
-        moves = approach_reference(self._ch.q.copy(), q0, self.control_dt, speed)
+        lead = self._lead_in(episode)
+        target = q0 if lead is None else lead[0][0]
+        moves = approach_reference(self._ch.q.copy(), target, self.control_dt, speed)
+        if lead is not None:  # then onto the moving start, under the law, on the MCU's clock
+            moves = tuple(np.concatenate([m, x]) for m, x in zip(moves, lead, strict=True))
+        self._episode_frame(episode.seed, len(moves[0]))  # the episode begins at that run tick
         try:
             try:
-                self._report(run.start(episode.reference, self._retry, approach=moves))
+                self._report(run.start(ref, self._retry, approach=moves, prefill=restarted))
             except BackendError:
                 ch = self._ch
                 if ch.mcu_state == McuState.ENABLED:
@@ -383,9 +453,15 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
                 f"{np.degrees(gap).round(2).tolist()} deg)"
             )
 
-    def approach(self, q_target: np.ndarray, settle: float = 0.5) -> None:
+    def approach(
+        self,
+        q_target: np.ndarray,
+        settle: float = 0.5,
+        then: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         """Move the joints to ``q_target`` under closed-loop joint PID at ``approach_speed``
-        (:func:`.approach.approach`): how a real rig reaches an episode's start.
+        (:func:`.approach.approach`), then the samples ``then`` (a lead-in): how a real rig
+        reaches an episode's start.
 
         A move stopped by the torque watchdog alone (the host stalled: the MCU zeroed the
         torque and the brakes hold the robot where it is) is re-enabled and restarted from
@@ -395,7 +471,7 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         for attempt in range(1, APPROACH_ATTEMPTS + 1):
             self._approaching = True
             try:
-                approach(self, q_target, self.approach_speed or 0.3, settle)
+                approach(self, q_target, self.approach_speed or 0.3, settle, then, self.hold_torque)
                 return
             except McuStoppedError as exc:
                 if not _watchdog_only(exc) or attempt == APPROACH_ATTEMPTS:
@@ -502,13 +578,20 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         if self._state == Lifecycle.UNCONFIGURED:
             raise BackendError("joint_state(): backend not configured")
         if self._state == Lifecycle.INACTIVE:
+            if self._final is not None:  # the on-board episode's last state, its own tick's
+                q, dq = self._final
+                self._final = None
+                return q.copy(), dq.copy()
             self._poll()
         return self._q.copy(), self._dq.copy()
 
     def _end_of_reference(self) -> None:
-        """The on-board run's reference is over: drives off (brakes on) until the next reset."""
+        """The on-board run's reference is over: drives off (brakes on) until the next reset.
+        The episode's last step still reads its own tick's state (not a later poll's)."""
+        final = (self._q.copy(), self._dq.copy())
         self._command(MsgType.DISABLE)
         self._state = Lifecycle.INACTIVE
+        self._final = final
 
     # ---- internals -----------------------------------------------------------------------
     def _require(self, state: Lifecycle, what: str) -> None:
@@ -536,6 +619,8 @@ class SerialBackend(McuView, OnboardSteps, LinkReporting, Backend):
         return max(0.01, 5 * self.control_dt)
 
     def _command(self, type_: MsgType) -> Message:
+        if type_ == MsgType.ENABLE:
+            return self._enable()
         return self._ch.command(type_, retry=self._retry)
 
     def _poll(self) -> Message:

@@ -45,6 +45,13 @@ class McuInfo:
     n_joints: int
     encoder_bits: int
     torque_limit: float
+    hold_timeout_periods: int = 0  # v4: the hold's watchdog
+    brake: bool = False  # the drives have holding brakes
+    brake_release_ms: int = 0  # servo-on -> released
+    brake_engage_ms: int = 0
+    simulated: bool = False  # the plant behind the MCU is a simulation
+    plant_hash: int = 0  # 32-bit hash of the plant's specification (0: the real rig)
+    plant_label: str = ""  # "real rig", or what the emulator simulates
 
 
 def reply_name(code: int) -> str:
@@ -157,7 +164,7 @@ class McuChannel:
             self.mcu_state = McuState(msg.mcu_state)
         except ValueError:
             self.mcu_state = McuState.FAULT
-        self.fault_flags = msg.fault_flags
+        prev_flags, self.fault_flags = self.fault_flags, msg.fault_flags
         self.mcu_time_us = msg.mcu_time_us
         if self._mcu_bad_last is not None:
             self.mcu_bad_total += (msg.rx_bad_frames - self._mcu_bad_last) & 0xFFFF
@@ -167,8 +174,8 @@ class McuChannel:
             self.torque_applied_us = msg.mcu_time_us  # also when the reply came late
         if msg.reply == Reply.EVENT:
             self.events.append((msg.mcu_time_us, self.mcu_state, msg.fault_flags))
-            if msg.fault_flags & Fault.WATCHDOG:
-                self.watchdog_trips += 1
+            if msg.fault_flags & Fault.WATCHDOG and not prev_flags & Fault.WATCHDOG:
+                self.watchdog_trips += 1  # once: the stop's later EVENTs carry the flag too
         if msg.fault_flags & ESTOP_FAULTS and self.mcu_state != McuState.ESTOP:
             self.mcu_state = McuState.ESTOP  # defensive: trust the flag over the state byte
 
@@ -224,14 +231,15 @@ class McuChannel:
                     f"{timeout * 1e3:.0f} ms (is the firmware running? right port?)"
                 )
 
-    def command(self, type_: MsgType, retry: float) -> Message:
-        """An empty command answered by a STATE (ENABLE, DISABLE, HEARTBEAT, ESTOP_CLEAR)."""
+    def command(self, type_: MsgType, retry: float, **fields: Any) -> Message:
+        """A command answered by a STATE (ENABLE, DISABLE, HEARTBEAT, ESTOP_CLEAR)."""
         return self.request(
             type_,
             lambda m: m.type == MsgType.STATE,
             self.timeout,
             retry=retry,
             what=f"reply to {type_.name}",
+            **fields,
         )
 
     def handshake(self, period_us: int, encoder_bits: int, timeout: float) -> McuInfo:
@@ -281,6 +289,13 @@ class McuChannel:
             ack.n_joints,
             ack.encoder_bits,
             ack.torque_limit,
+            ack.hold_timeout_periods,
+            bool(ack.brake),
+            ack.brake_release_ms,
+            ack.brake_engage_ms,
+            bool(ack.simulated),
+            ack.plant_hash,
+            ack.plant_label.rstrip(b"\0").decode("utf-8", "replace"),
         )
 
     def counters(self) -> dict[str, int]:

@@ -16,6 +16,7 @@ what is left to the host: nothing (zeros), or the residual at its rate.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -43,7 +44,6 @@ class OnboardRun:
         params: LawParams,
         lead: int = 200,
         hold_periods: int = 5,
-        ramp_periods: int = 50,
     ) -> None:
         if not 1 <= lead <= 200:
             raise ValueError(f"lead must be 1..200 samples (the MCU holds 256), got {lead!r}")
@@ -51,7 +51,6 @@ class OnboardRun:
         self.params = params
         self.lead = int(lead)
         self.hold_periods = int(hold_periods)
-        self.ramp_periods = int(ramp_periods)
         self.ref: JointReference | None = None
         self.q = self.dq = self.ddq = np.zeros((0, 4))  # the run's samples: approach + episode
         self.offset = 0  # run tick of the episode's first sample
@@ -90,10 +89,15 @@ class OnboardRun:
         reference: JointReference,
         retry: float,
         approach: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        prefill: bool = False,
     ) -> Message:
         """LAW, prefill, RUN: the ``approach`` samples first (the robot moved to the start under
         the law, on the MCU's clock), then the episode; returns the REPORT of the episode's first
-        tick (its first state)."""
+        tick (its first state). ``prefill``: the whole lead before RUN (a plant that does not
+        move until the run: an emulated one held since its RESTART), so that no host stall
+        early in the approach can leave the MCU a tick without its sample (the underrun hold
+        would change the run); else one burst, the lead built up during the approach (a real
+        robot's drives are on at zero torque until RUN)."""
         ch = self.ch
         ch.on_message = self._take
         self.ref, self.sent, self.residual[:] = reference, 0, 0.0
@@ -114,11 +118,25 @@ class OnboardRun:
             law=int(p.law),
             time_unit=p.time_unit,
             boundary_layer=p.boundary_layer,
+            residual_limit=p.residual_limit,
             gains=p.flat(),
         )
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused the law {p.law.name}: reply {Reply(st.reply).name}")
-        self._stream(self.lead)  # the first burst; the lead builds up during the approach
+        if prefill:  # the whole lead now, in bursts (an emulated plant is held until RUN)
+            while self.sent <= min(self.lead, len(self.q) - 1):
+                self._stream(self.lead)
+            # HEARTBEAT's STATE: the MCU has taken every sample (a slow MCU, e.g. the Thumb
+            # build, would otherwise answer RUN late, and a retransmitted RUN restarts the run)
+            ch.request(
+                MsgType.HEARTBEAT,
+                lambda m: m.type == MsgType.STATE,
+                max(ch.timeout, 5.0),
+                retry,
+                "reply to HEARTBEAT after the prefill",
+            )
+        else:
+            self._stream(self.lead)  # the first burst; the lead builds up during the approach
 
         def run_reply(m: Message) -> bool:  # frames are in order: REPORTs after it are this run's
             if m.type == MsgType.STATE:
@@ -135,7 +153,6 @@ class OnboardRun:
             run=1,
             report_every=1,
             hold_periods=self.hold_periods,
-            ramp_periods=self.ramp_periods,
         )
         if st.reply != Reply.OK:
             raise BackendError(f"MCU refused to start the run: reply {Reply(st.reply).name}")
@@ -216,7 +233,6 @@ class OnboardRun:
                 run=0,
                 report_every=1,
                 hold_periods=0,
-                ramp_periods=1,
             )
 
     def counters(self) -> dict[str, Any]:
@@ -236,6 +252,7 @@ class OnboardSteps:
     _ch: McuChannel
     _onboard: OnboardRun | None
     _run_k: int
+    _final: tuple[np.ndarray, np.ndarray] | None
     steps: int
     info: Any
     monitor: Any
@@ -275,11 +292,16 @@ class OnboardSteps:
         if self._run_k >= run.episode_steps:
             run.running = False  # the reference is over: drives off, brakes on
             self._end_of_reference()
+            # DISABLE's STATE carried a later sample: the last step's state is its tick's own
+            self._report(rep)
+            self._final = (self._ch.q.copy(), self._ch.dq.copy())
 
 
 # ---- policies for the env loop --------------------------------------------------------------
 class OnMcuLaw:
     """A controller whose law runs on the MCU: the env's loop sends nothing but zeros."""
+
+    authority = 0.0  # the residual's bound, a fraction of the full-scale torque: none
 
     def __init__(self, controller: Any) -> None:
         self.controller = controller
@@ -302,6 +324,7 @@ class OnMcuResidual(OnMcuLaw):
     def __init__(self, agent: Any) -> None:
         super().__init__(agent.base)
         self.agent = agent
+        self.authority = min(1.0, abs(float(agent.alpha)))  # |alpha x actor| <= alpha
         self._count = 0
         self._offset = np.zeros(4)
 
@@ -326,5 +349,8 @@ def on_mcu_policy(policy: Any, backend: Any) -> OnMcuLaw:
     if not hasattr(backend, "set_onboard_law"):
         raise ValueError("--on-mcu needs --backend serial:PORT (the law runs on the MCU)")
     wrapped = OnMcuResidual(policy) if hasattr(policy, "rate_divider") else OnMcuLaw(policy)
-    backend.set_onboard_law(wrapped.law_params)
+    full_scale = backend.description.command_full_scale_torque  # the rig's authority, N*m
+    backend.set_onboard_law(
+        dataclasses.replace(wrapped.law_params, residual_limit=wrapped.authority * full_scale)
+    )
     return wrapped
