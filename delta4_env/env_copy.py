@@ -4,11 +4,12 @@ The copy is built from the constructor's arguments and reset as the episode was 
 generator state, so the task, the plant's ripple phases and the start are drawn alike); then
 
 - on a backend that copies its state (:attr:`~delta4_env.backends.base.Backend.copies_state`:
-  the analytic model and MuJoCo), the engine's state and the env's own (step count, measured
-  state, drive chain, generator) are set directly: a copy costs one reset, wherever the episode
-  is;
-- on any other simulated backend (PyBullet, whose solver keeps warm-start data no API reads),
-  the episode's actions are replayed: bit for bit, at the engine's speed.
+  the analytic model, MuJoCo's ``mj_getState`` and PyBullet's ``saveBullet`` snapshot, which
+  holds the solver's warm start too), the engine's state and the env's own (step count,
+  measured state, drive chain, generator) are set directly: a copy costs one construction and
+  reset, wherever the episode is (scripts/copy_time.py);
+- on any other simulated backend (a plugin's that declares no state copies), the episode's
+  actions are replayed: bit for bit, at the engine's speed.
 
 A real robot cannot be copied (there is one robot), nor a closed env: a ``TypeError`` saying
 so. The pickled form is the constructor's arguments and that state, so any pickler that can

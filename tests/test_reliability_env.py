@@ -67,6 +67,49 @@ def test_pickle_round_trip_is_the_same_state(backend):
     env.close()
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_copy_deep_into_an_episode_steps_on_bit_for_bit(backend):
+    """PyBullet and the analytic model copy their engine's state (no replay), with the default
+    disturbances (friction, ripple, sensors), hundreds of steps in and hundreds on."""
+    import baselines
+
+    env = Delta4TrackEnv(backend=backend, duration=1.0)
+    assert env.backend.copies_state
+    law = baselines.make("ssmc", dt=env.dt, description=env.description)
+    obs, _ = env.reset(seed=3)
+    for _ in range(400):
+        obs = env.step(law.predict(obs)[0])[0]
+    twin = copy.deepcopy(env)
+    assert twin._actions == [] and env._actions == []  # nothing recorded, nothing replayed
+    for _ in range(400):
+        action = law.predict(obs)[0]
+        obs, r, term, trunc, _ = env.step(action)
+        twin_obs, twin_r, *_ = twin.step(action)
+        np.testing.assert_array_equal(twin_obs, obs)
+        assert twin_r == r and not (term or trunc)
+    twin.close()
+    env.close()
+
+
+def test_a_backend_without_state_copies_is_copied_by_replay(monkeypatch):
+    from delta4_env.backends.pybullet.backend import PyBulletBackend
+
+    monkeypatch.setattr(PyBulletBackend, "copies_state", False)
+    env = Delta4TrackEnv(backend="pybullet", duration=0.3)
+    rng = _advance(env, 60)
+    assert len(env._actions) == 60
+    twin = copy.deepcopy(env)
+    clone = pickle.loads(pickle.dumps(env))
+    for _ in range(30):
+        action = rng.uniform(-0.3, 0.3, 4)
+        obs = env.step(action)[0]
+        np.testing.assert_array_equal(twin.step(action)[0], obs)
+        np.testing.assert_array_equal(clone.step(action)[0], obs)
+    twin.close()
+    clone.close()
+    env.close()
+
+
 def test_copies_before_reset_and_of_gym_make_wrappers():
     fresh = Delta4TrackEnv(backend="analytic", duration=0.1)
     twin = copy.deepcopy(fresh)

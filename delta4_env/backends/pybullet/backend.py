@@ -25,6 +25,7 @@ import functools
 import os
 import tempfile
 import uuid
+from typing import Any
 
 import numpy as np
 
@@ -71,6 +72,10 @@ class PyBulletBackend(Backend):
 
     name = "pybullet"
     render_modes = ("rgb_array", "human")
+    # Bullet's own snapshot (saveBullet / restoreState: positions, velocities, contacts and the
+    # solver's warm start), restored into a client built and reset alike: a copy steps on bit
+    # for bit as the original (tests/test_reliability_env.py)
+    copies_state = True
 
     def __init__(
         self,
@@ -494,6 +499,27 @@ class PyBulletBackend(Backend):
         if not self._gui:
             raise BackendError("render_mode 'human' needs a GUI PyBullet client")
         pybullet_render.draw_path(self._require(), path_points)
+
+    def get_state(self) -> dict[str, Any]:
+        """Bullet's snapshot of the world (``saveBullet``, as bytes) and the backend's clock."""
+        bc = self._require()
+        with tempfile.TemporaryDirectory(prefix="delta4-pybullet-") as folder:
+            path = os.path.join(folder, "state.bullet")
+            bc.saveBullet(path)
+            with open(path, "rb") as fh:
+                snapshot = fh.read()
+        return {"bullet": snapshot, "time": self._time}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a snapshot of :meth:`get_state` (``restoreState``; after a reset)."""
+        bc = self._require()
+        with tempfile.TemporaryDirectory(prefix="delta4-pybullet-") as folder:
+            path = os.path.join(folder, "state.bullet")
+            with open(path, "wb") as fh:
+                fh.write(state["bullet"])
+            bc.restoreState(fileName=path)
+        self._time = float(state["time"])
+        self._read_state()
 
     def _require(self) -> BulletClient:
         if self._client is None:
