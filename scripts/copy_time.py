@@ -2,7 +2,7 @@
 
 Runs SSMC on ``Delta4Env("track", backend=B)`` (1 kHz, the default episode, seed 0) for
 ``--step`` steps, then times ``copy.deepcopy(env)`` and a ``pickle`` round trip (median of
-``--repeat``), and checks that the copy steps on exactly as the original does.
+``--repeat``), and checks that the copy steps on exactly as the original does (200 steps).
 
 It uses only what every version of delta4 since the copy protocol has (``Delta4Env``,
 ``baselines.make``), so the same script measures an older commit too:
@@ -47,8 +47,11 @@ def measure(backend: str, step: int, repeat: int) -> dict:
         pick.append(time.perf_counter() - start)
         twin.close()
     twin = copy.deepcopy(env)
-    action = law.predict(obs)[0]
-    same = bool(np.array_equal(env.step(action)[0], twin.step(action)[0]))
+    same = True
+    for _ in range(200):  # the copy's next 200 steps, under the same actions
+        action = law.predict(obs)[0]
+        obs = env.step(action)[0]
+        same = same and bool(np.array_equal(obs, twin.step(action)[0]))
     twin.close()
     env.close()
     return {
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{backend}: deepcopy at step {row['step']}: {row['deepcopy_s'] * 1e3:.1f} ms, "
             f"pickle round trip {row['pickle_round_trip_s'] * 1e3:.1f} ms, "
-            f"copy steps on identically: {row['copy_steps_on_identically']}",
+            f"next 200 steps identical: {row['copy_steps_on_identically']}",
             flush=True,
         )
     if args.json:
