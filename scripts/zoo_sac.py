@@ -10,7 +10,8 @@ control period).
 
     python scripts/zoo_sac.py train --minutes 18 --log /tmp/zoo         # needs rl_zoo3
     python scripts/zoo_sac.py report /tmp/zoo/sac/Delta4Track-Analytic-100Hz-v1_1 \\
-        --png docs/zoo_sac_learning_curve.png --json docs/zoo_sac.json
+        --png docs/zoo_sac_learning_curve.png --json docs/zoo_sac.json \\
+        --also Delta4Track-PyBullet-100Hz-v1 Delta4Track-MuJoCo-100Hz-v1
 """
 
 from __future__ import annotations
@@ -93,15 +94,16 @@ def learning_curve(folder: Path) -> dict:
     return curve
 
 
-def final_episode(folder: Path, env_id: str) -> dict:
-    """One deterministic episode (seed 0) of the run's final model on ``env_id``."""
+def final_episode(folder: Path, env_id: str, model_id: str | None = None) -> dict:
+    """One deterministic episode (seed 0) of the run's final model (trained on ``model_id``,
+    default ``env_id``) on ``env_id``."""
     import gymnasium as gym
     from stable_baselines3 import SAC
 
     import delta4_env  # noqa: F401
     from delta4_env.evaluation import run_episode
 
-    model_file = folder / f"{env_id}.zip"
+    model_file = folder / f"{model_id or env_id}.zip"
     model = SAC.load(model_file, device="cpu")
     env = gym.make(env_id)
     try:
@@ -131,6 +133,9 @@ def report(args: argparse.Namespace) -> int:
     if train_rows:
         out["train_wall_s"] = train_rows[-1]["time_s"]
         out["train_timesteps"] = train_rows[-1]["timesteps"]
+    out["also"] = [
+        final_episode(folder, other, args.env) | {"env_id": other} for other in args.also
+    ]
     final = out["final"]
     print(
         f"training: {out.get('train_timesteps')} agent steps, {len(train_rows)} episodes, "
@@ -146,6 +151,12 @@ def report(args: argparse.Namespace) -> int:
         f"RMSE {final['tracking_rmse_deg_mean']:.3f} deg (joints "
         f"{', '.join(f'{v:.3f}' for v in final['tracking_rmse_deg'])})"
     )
+    for row in out["also"]:
+        print(
+            f"final model on {row['env_id']}: {row['control_periods']}/"
+            f"{row['of_control_periods']} control periods, terminated {row['terminated']}, "
+            f"tracking RMSE {row['tracking_rmse_deg_mean']:.3f} deg"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     if args.png and train_rows:
@@ -186,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--env", default=ENV_ID)
     r.add_argument("--json")
     r.add_argument("--png")
+    r.add_argument("--also", nargs="*", default=[], help="other ids to run the final model on")
     args = parser.parse_args(argv)
     return train(args) if args.command == "train" else report(args)
 
