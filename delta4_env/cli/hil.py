@@ -24,6 +24,7 @@ import threading
 from typing import Any, NoReturn
 
 from delta4_env import description as description_mod
+from delta4_env import presets
 from delta4_env.app.emulation.brake import BRAKES
 from delta4_env.app.emulation.mcu_select import MCU_KINDS
 from delta4_env.backends.base import Backend, PlantConfig
@@ -265,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
     )
     nominal = description_mod.load(args.description) if args.description else None
     if args.backend == TOY_PLANT:
+        if args.disturbance is not None:
+            presets.preset(args.disturbance)  # an unknown name is the first thing to say
         named = [o for o in ("disturbance", "payload", "fault") if getattr(args, o) is not None]
         if named:
             raise ValueError(f"--{named[0]}: the {TOY_PLANT} toy plant takes no plant options")
