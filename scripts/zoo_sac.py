@@ -158,7 +158,7 @@ def report(args: argparse.Namespace) -> int:
             f"tracking RMSE {row['tracking_rmse_deg_mean']:.3f} deg"
         )
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        Path(args.json).write_text(json.dumps(out) + "\n")  # one line: the curve is long
     if args.png and train_rows:
         import matplotlib
 
