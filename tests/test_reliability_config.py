@@ -32,7 +32,7 @@ def _one_line(exc: BaseException) -> str:
         (b'{"out": "r", "algo": "sac", "alpha": "abc"}', "field 'alpha' must be a number"),
         (b'{"out": "r", "algo": "sac", "steps": 2.5}', "field 'steps' must be an integer"),
         (b'{"out": "r", "algo": "sac", "features": "e"}', "field 'features' must be a list"),
-        (b'{"out": "r", "algo": "sac", "seed": -4}', "--seed must be >= 0"),
+        (b'{"out": "r", "algo": "sac", "seed": -4}', "seed must be >= 0"),
         (b'{"out": "r", "algo": "dqn"}', "unknown algorithm 'dqn'"),
     ],
 )
