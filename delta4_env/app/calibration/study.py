@@ -247,17 +247,13 @@ def run(
             resume=resume, progress=progress, search_alg=searcher, metric="objective",
             mode="min", num_samples=stored["trials"],
         )  # fmt: skip
-        if search.errors:
-            raise engine.StudyError(
-                f"{len(search.errors)} trial(s) failed (first: {search.errors[0]}); "
-                "continue with --resume"
-            )
+        engine.check_finished(search)
         finished = {i: m for i, m in search.metrics.items() if "objective" in m}
         if len(finished) < stored["trials"]:
             raise engine.StudyError(
                 f"the search stopped after {len(finished)} of {stored['trials']} trials; "
-                "continue with --resume"
-            )
+                "continue with ", engine.RESUME,
+            )  # fmt: skip
         search.metrics = finished
         order = sorted(search.metrics, key=lambda i: search.metrics[i]["objective"])
         candidates = _distinct(
@@ -269,10 +265,7 @@ def run(
             workers=workers, resume=resume and (out.resolve() / RECHECK_KIND).exists(),
             progress=progress,
         )  # fmt: skip
-        if rc.errors or rc.missing:
-            raise engine.StudyError(
-                f"re-check trials failed ({(rc.errors or rc.missing)[0]}); continue with --resume"
-            )
+        engine.check_finished(rc, "re-check trial")
         recheck = _aggregate_recheck(rc, rc_common, tg.Rows.from_config(common["targets"]))
         best = min(range(len(candidates)), key=lambda k: recheck[k]["fitted_objective"])
         jobs = cal.sensitivity_points(space, candidates[best])
@@ -282,16 +275,13 @@ def run(
             SENSITIVITY_KIND, sensitivity_trial, len(chunks), se_common, out, workers=workers,
             resume=resume and (out.resolve() / SENSITIVITY_KIND).exists(), progress=progress,
         )  # fmt: skip
-        if se.errors or se.missing:
-            raise engine.StudyError(
-                f"sensitivity trials failed ({(se.errors or se.missing)[0]}); "
-                "continue with --resume"
-            )
+        engine.check_finished(se, "sensitivity trial")
     wall = time.perf_counter() - t0
     # ---- only now: the held-out rows, for the report --------------------------------------
     doc = _report(
         stored, space, search, order, candidates, recheck, best, jobs, se, wall, workers, cluster
     )
+    doc["trial_retries"] = search.retries + rc.retries + se.retries  # run again (engine)
     from delta4_env.app.calibration.report import write
 
     write(out, doc)

@@ -1,216 +1,87 @@
-"""The one Ray Tune glue of every study (robustness, tune, multi-seed training).
+"""The one Ray Tune glue of every study (robustness, tune, calibrate, multi-seed training).
 
-- :func:`connect`: an embedded local Ray (this machine's CPUs) by default, or an existing
-  cluster by ``address`` (``ray start --head`` / ``ray start --address``, docs/studies.md).
-  An address nobody answers is a :class:`StudyError` within ``timeout_s`` (TCP probe, then
-  ``ray.init`` on a watchdog thread), never a hang.
+- :func:`study_session`: the study directory checked (:mod:`.studydir`), then the Ray to run
+  on (:mod:`.cluster`: an embedded local Ray by default, a cluster by ``address``).
 - :func:`run_grid`: one Ray Tune trial per job index (a grid search over the indices), each
   with ``cpus_per_trial`` CPUs, at most ``workers`` at once; results under ``out`` (Ray's
-  ``storage_path``); ``resume=True`` continues a killed study with ``Tuner.restore`` (finished
-  trials are never rerun). Workers receive plain dicts (``{"index": i, "common": {...}}``) and
-  rebuild everything from them.
-- :func:`prepare_dir`: the study directory's contract: ``out/study.json`` names the study's
-  kind and configuration; a new study never overwrites one, ``--resume`` refuses a foreign or
-  corrupt directory.
+  ``storage_path``). Each finished trial is recorded as it completes; ``resume=True`` runs
+  only the indices not recorded (a finished trial is never rerun). Workers receive plain dicts
+  (``{"index": i, "common": {...}}``) and rebuild everything from them.
+- :func:`run_trials`: the Tuner behind both, also for searches (``search_alg``).
+- A trial whose worker process or node dies (or which raises) is retried, from scratch, up to
+  ``retries`` times (Ray Tune's ``FailureConfig``); each retry is one line on stderr, a
+  ``retry`` event in ``out/events.jsonl`` and an entry of :attr:`GridResult.retries`. Only a
+  trial that fails every attempt fails the study (:func:`check_finished`).
 
-Every invocation appends its trial events (start, complete, error) to ``out/events.jsonl``,
-with a session id: the audit trail of what ran where and what a resume reran.
+Every invocation appends its trial events (start, retry, complete, error) to
+``out/events.jsonl``, with a session id: the audit trail of what ran where, what was retried
+and what a resume reran.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
-import logging
 import math
 import os
 import socket
 import sys
-import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from delta4_env.errors import Delta4Error
+from delta4_env.app.studies.cluster import Cluster, connect, disconnect, session, warm_caches
+from delta4_env.app.studies.errors import RESUME, StudyArgumentError, StudyError
+from delta4_env.app.studies.studydir import (
+    EVENTS_FILE,
+    RESULTS_SUFFIX,
+    STUDY_FILE,
+    append_event,
+    append_result,
+    check_dir,
+    prepare_dir,
+    read_results,
+)
 
-log = logging.getLogger(__name__)
+__all__ = [
+    "EVENTS_FILE",
+    "MAX_RETRIES",
+    "RESULTS_SUFFIX",
+    "RESUME",
+    "STUDY_FILE",
+    "Cluster",
+    "GridResult",
+    "StudyArgumentError",
+    "StudyError",
+    "check_backend",
+    "check_dir",
+    "check_finished",
+    "check_payload",
+    "check_workers",
+    "chunk_size",
+    "connect",
+    "disconnect",
+    "prepare",
+    "prepare_dir",
+    "read_results",
+    "run_grid",
+    "run_trials",
+    "session",
+    "study_session",
+    "trial_context",
+    "warm_caches",
+]
 
-STUDY_FILE = "study.json"
-EVENTS_FILE = "events.jsonl"
-FORMAT = 1
-#: Seconds between Ray Tune's experiment-state snapshots (its default is 10 s). 0: one after
-#: every step of Tune's loop, so a SIGKILLed driver loses no completed trial (measured: with
-#: 1 s, the last second's completions were rerun on --resume).
-CHECKPOINT_PERIOD_S = "0"
+_append_result = append_result  # the name tests and older call sites use
 
-
-class StudyError(Delta4Error, ValueError):
-    """A study cannot run: bad option, unreachable cluster, unusable study directory."""
-
-
-# ---- the cluster ---------------------------------------------------------------------------
-@dataclasses.dataclass
-class Cluster:
-    """The Ray this process talks to."""
-
-    address: str | None  # None: the embedded local Ray
-    cpus: int
-    nodes: int
-    started_here: bool  # ray.init() was called by connect() (disconnect() shuts it down)
-
-
-def _probe(address: str, timeout_s: float) -> None:
-    """Raise StudyError unless something accepts TCP connections at HOST:PORT."""
-    host, sep, port = address.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise StudyError(f"--address {address!r}: expected HOST:PORT (e.g. 10.0.0.5:6379)")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
-            pass
-    except OSError as exc:
-        reason = "timed out" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
-        raise StudyError(
-            f"--address {address}: no Ray cluster answers ({reason}); start one with "
-            f"'ray start --head --port {port}' or check the address"
-        ) from None
-
-
-def _quiet_ray() -> None:
-    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", CHECKPOINT_PERIOD_S)
-    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
-    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
-    for name in ("ray", "ray.tune", "ray.train", "ray.air"):
-        logging.getLogger(name).setLevel(logging.WARNING)
-    # "Could not fetch metrics ...": results come from the trials' metrics, not result.json
-    logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
-
-
-def connect(
-    address: str | None = None, *, num_cpus: int | None = None, timeout_s: float | None = None
-) -> Cluster:
-    """Join ``address`` (HOST:PORT, or "auto"), or start an embedded local Ray.
-
-    An already initialized Ray in this process is reused as it is. ``timeout_s`` (default 25 s,
-    or $DELTA4_RAY_CONNECT_TIMEOUT_S) bounds the wait for a cluster that does not answer.
-    """
-    if timeout_s is None:
-        timeout_s = float(os.environ.get("DELTA4_RAY_CONNECT_TIMEOUT_S", "25"))
-    _quiet_ray()
-    import ray
-
-    if ray.is_initialized():
-        return _describe(address, started_here=False)
-    if address is None:
-        cpus = num_cpus or os.cpu_count() or 1
-        ray.init(
-            address="local",  # always a new embedded Ray, never a cluster left by `ray start`
-            num_cpus=cpus,
-            include_dashboard=False,
-            log_to_driver=False,
-            logging_level=logging.WARNING,
-            configure_logging=True,
-        )
-        return _describe(None, started_here=True)
-    if address.startswith("ray://"):
-        _probe(address.removeprefix("ray://"), min(5.0, timeout_s))
-    elif address != "auto":
-        _probe(address, min(5.0, timeout_s))
-    box: dict[str, Any] = {}
-
-    def join() -> None:
-        try:
-            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
-            box["ok"] = True
-        except Exception as exc:  # reported below, in the caller's thread
-            box["error"] = exc
-
-    t = threading.Thread(target=join, name="delta4-ray-connect", daemon=True)
-    t.start()
-    t.join(timeout_s)
-    if t.is_alive():
-        raise StudyError(
-            f"--address {address}: something answers but no Ray cluster joined within "
-            f"{timeout_s:g} s (a Ray head's port? the same Ray version? with token auth: "
-            "RAY_AUTH_MODE=token and the cluster's ~/.ray/auth_token)"
-        )
-    if "error" in box:
-        first = str(box["error"]).strip().splitlines()[0] if str(box["error"]).strip() else ""
-        raise StudyError(f"--address {address}: cannot join the Ray cluster: {first}")
-    return _describe(address, started_here=True)
-
-
-def _describe(address: str | None, started_here: bool) -> Cluster:
-    import ray
-
-    nodes = [n for n in ray.nodes() if n.get("Alive")]
-    cpus = int(sum(n.get("Resources", {}).get("CPU", 0) for n in nodes))
-    return Cluster(address, max(cpus, 1), len(nodes), started_here)
-
-
-def disconnect(cluster: Cluster) -> None:
-    """Shut Ray down if :func:`connect` started (or joined) it here."""
-    if cluster.started_here:
-        import ray
-
-        ray.shutdown()
-
-
-# ---- the study directory -------------------------------------------------------------------
-def check_dir(out: str | Path, kind: str, resume: bool) -> dict[str, Any] | None:
-    """Refuse an unusable study directory before anything starts: a new study where one is
-    (nothing is overwritten), or ``resume`` of no, a foreign or a corrupt study. Returns the
-    stored study document on resume."""
-    out = Path(out)
-    path = out / STUDY_FILE
-    if not resume:
-        if path.exists() or (out / kind).exists():
-            raise StudyError(
-                f"--out {out} already holds a study: pass --resume to continue it or choose "
-                "another --out"
-            )
-        return None
-    if not path.exists():
-        raise StudyError(f"--resume: {path} not found: {out} holds no study to continue")
-    try:
-        doc = json.loads(path.read_text())
-        stored_kind, stored = doc["kind"], doc["config"]
-        if not isinstance(stored, dict):
-            raise TypeError("config is not a mapping")
-    except (ValueError, KeyError, TypeError) as exc:
-        raise StudyError(f"--resume: {path} is corrupt ({exc})") from None
-    if stored_kind != kind:
-        raise StudyError(
-            f"--resume: {out} holds a {stored_kind!r} study, not a {kind!r} one (foreign directory)"
-        )
-    from ray import tune
-
-    if not tune.Tuner.can_restore(str((out / kind).resolve())):
-        raise StudyError(f"--resume: {out / kind} holds no restorable Ray Tune state (corrupt)")
-    return doc
-
-
-def prepare_dir(out: str | Path, kind: str, config: dict[str, Any], resume: bool) -> dict:
-    """:func:`check_dir`, then: a new study writes ``out/study.json``; a resumed one returns
-    the stored configuration, which must agree with ``config`` on every key both hold (None in
-    ``config``: not given)."""
-    out = Path(out)
-    doc = check_dir(out, kind, resume)
-    if doc is None:
-        out.mkdir(parents=True, exist_ok=True)
-        doc = {"format": FORMAT, "kind": kind, "config": config, "created": time.time()}
-        (out / STUDY_FILE).write_text(json.dumps(doc, indent=2) + "\n")
-        return config
-    stored = doc["config"]
-    for key, value in config.items():
-        if key in stored and stored[key] != value and value is not None:
-            raise StudyError(
-                f"--resume: {key} = {value!r} differs from the study in {out} ({stored[key]!r})"
-            )
-    return stored
+#: Times a failed trial is run again (from scratch: a trial is a chunk of episodes, or a
+#: training seed that continues from its own checkpoint) before it fails the study.
+MAX_RETRIES = 3
+#: Trials per concurrent slot a grid is cut into by :func:`chunk_size` (load balance against
+#: Tune's cost per trial and the granularity of a resume or a retry).
+TRIALS_PER_SLOT = 8
 
 
 # ---- progress and events ---------------------------------------------------------------------
@@ -225,52 +96,95 @@ def _fmt(seconds: float) -> str:
     )
 
 
+def _last_error(trial: Any) -> str:
+    """One line for the latest failure of ``trial`` (from its error file)."""
+    path = getattr(trial, "error_file", None)
+    try:
+        text = Path(path).read_text() if path else ""
+    except OSError:
+        text = ""
+    block = text.rsplit("Failure #", 1)[-1].splitlines()[1:] if "Failure #" in text else []
+    return _one_line("\n".join(block)) or "unknown error"
+
+
+def _one_line(text: str) -> str:
+    """The line of an error's text that says what happened: Ray's "The actor is dead ..." or
+    "... died", else the exception's own last line."""
+    lines = [x.strip() for x in str(text).strip().splitlines() if x.strip()]
+    for line in lines:
+        low = line.lower()
+        if "actor is dead" in low or ("node" in low and "died" in low):
+            return line
+    return lines[-1] if lines else ""
+
+
+@dataclasses.dataclass
+class _Tally:
+    """What the callbacks saw in this session (shared with the caller)."""
+
+    ran: set[int] = dataclasses.field(default_factory=set)
+    retries: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+
 def _callbacks(
     kind: str,
     total: int,
     out: Path,
     progress: bool,
-    ran: set[int],
+    tally: _Tally,
+    retries: int,
     record: Path | None = None,
     done_before: int = 0,
 ) -> list[Any]:
     from ray.tune import Callback
 
-    session = uuid.uuid4().hex[:12]
+    session_id = uuid.uuid4().hex[:12]
 
     class Events(Callback):
-        """Trial start/complete/error lines in out/events.jsonl, and the progress line."""
+        """Trial start/retry/complete/error lines in out/events.jsonl, and the stderr lines."""
 
         def setup(self, **info: Any) -> None:  # also called after Tuner.restore
             self.t0 = time.time()
             self.done_here = 0
-            self.done = 0
 
         def _write(self, event: str, trial: Any, **extra: Any) -> None:
             row = {
                 "t": time.time(),
-                "session": session,
+                "session": session_id,
                 "event": event,
                 "trial_id": trial.trial_id,
                 "index": trial.config.get("index"),
                 **extra,
             }
-            with open(out / EVENTS_FILE, "a") as fh:
-                fh.write(json.dumps(row) + "\n")
+            append_event(out, row)
 
         def on_trial_start(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
             self._write("start", trial)
 
+        def on_trial_recover(self, iteration: int, trials: list, trial: Any, **info: Any):
+            attempt = int(trial.num_failures)
+            error = _last_error(trial)
+            entry = {"trial": _trial_name(trial), "index": trial.config.get("index")}
+            entry.update({"retry": attempt, "of": retries, "error": error})
+            tally.retries.append(entry)
+            self._write("retry", trial, retry=attempt, of=retries, error=error)
+            print(
+                f"delta4 {kind}: {_trial_name(trial)} failed ({error}); running it again "
+                f"({attempt} of {retries} retries)",
+                file=sys.stderr,
+                flush=True,
+            )
+
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any):
             r = trial.last_result or {}
             if record is not None:
-                _append_result(record, int(trial.config["index"]), r)
+                append_result(record, int(trial.config["index"]), r)
             self._write("complete", trial, node_id=r.get("node_id"), attempt=r.get("attempt"))
-            ran.add(int(trial.config.get("index", len(ran))))
+            tally.ran.add(int(trial.config.get("index", len(tally.ran))))
             self._progress(trials, trial)
 
         def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any):
-            self._write("error", trial)
+            self._write("error", trial, error=_last_error(trial), failures=trial.num_failures)
             self._progress(trials, trial)
 
         def _progress(self, trials: list, current: Any) -> None:
@@ -324,10 +238,18 @@ class GridResult:
     errors: list[str]
     ran_here: set[int] = dataclasses.field(default_factory=set)  # trials this call completed
     configs: dict[int, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    retries: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # this call's
 
     @property
     def missing(self) -> list[int]:
         return [i for i in range(self.total) if i not in self.metrics]
+
+
+def chunk_size(items: int, slots: int, per_slot: int = TRIALS_PER_SLOT) -> int:
+    """Items (scenarios) per trial: about ``per_slot`` trials per concurrent slot, so that
+    every slot stays busy to the end (the last trials of the slots end within about a trial of
+    each other) while Tune's cost per trial stays small against the trial; at least 1."""
+    return max(1, math.ceil(items / (per_slot * max(1, slots))))
 
 
 def run_grid(
@@ -341,6 +263,7 @@ def run_grid(
     cpus_per_trial: float = 1.0,
     resume: bool = False,
     progress: bool = True,
+    retries: int = MAX_RETRIES,
 ) -> GridResult:
     """Run ``trainable({"index": i, "common": common})`` for i in 0..n_jobs-1 as Ray Tune trials
     (Ray must be connected, see :func:`connect`). ``trainable`` must be a module-level function
@@ -364,6 +287,7 @@ def run_grid(
     metrics: dict[int, dict[str, Any]] = dict(done)
     ran: set[int] = set()
     errors: list[str] = []
+    retried: list[dict[str, Any]] = []
     if todo:
         sessions = sum(1 for p in out.glob(f"{kind}-resume-*") if p.is_dir())
         experiment = f"{kind}-resume-{sessions + 1}" if done or resume else kind
@@ -371,38 +295,12 @@ def run_grid(
         run = run_trials(
             kind, trainable, space, n_jobs, out, workers=workers, cpus_per_trial=cpus_per_trial,
             progress=progress, experiment=experiment, record=record, done_before=len(done),
+            retries=retries,
         )  # fmt: skip
         metrics.update(run.metrics)
-        ran, errors = run.ran_here, run.errors
+        ran, errors, retried = run.ran_here, run.errors, run.retries
     configs = {i: {"index": i} for i in metrics}
-    return GridResult(metrics, n_jobs, time.perf_counter() - t0, errors, ran, configs)
-
-
-RESULTS_SUFFIX = ".results.jsonl"
-
-
-def _append_result(path: Path, index: int, metrics: dict[str, Any]) -> None:
-    """One finished trial's line of ``path`` (whole or absent after a crash: a cut line is
-    ignored by :func:`read_results`)."""
-    line = json.dumps({"index": index, "metrics": metrics}, default=str) + "\n"
-    with open(path, "a") as fh:
-        fh.write(line)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def read_results(path: Path) -> dict[int, dict[str, Any]]:
-    """Index -> metrics of the finished trials recorded in ``path`` (none if it is absent)."""
-    done: dict[int, dict[str, Any]] = {}
-    if not path.exists():
-        return done
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-            done[int(row["index"])] = dict(row["metrics"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            continue  # the line a crash cut short
-    return done
+    return GridResult(metrics, n_jobs, time.perf_counter() - t0, errors, ran, configs, retried)
 
 
 def run_trials(
@@ -423,8 +321,9 @@ def run_trials(
     experiment: str | None = None,
     record: Path | None = None,
     done_before: int = 0,
+    retries: int = MAX_RETRIES,
 ) -> GridResult:
-    """The Tuner behind :func:`run_grid` and the gain search (``search_alg``, ``num_samples``
+    """The Tuner behind :func:`run_grid` and the searches (``search_alg``, ``num_samples``
     trials). Metrics are keyed by the config's ``index`` (a grid) or by trial order."""
     from ray import tune
 
@@ -433,7 +332,8 @@ def run_trials(
     path = out / name
     t0 = time.perf_counter()
     resources = tune.with_resources(trainable, {"cpu": cpus_per_trial})
-    ran: set[int] = set()
+    tally = _Tally()
+    callbacks = _callbacks(kind, total, out, progress, tally, retries, record, done_before)
     if resume:
         try:
             # the param space again: a grid generated lazily (more trials than Tune creates at
@@ -442,11 +342,11 @@ def run_trials(
                 str(path), trainable=resources, resume_errored=True, param_space=param_space
             )
         except Exception as exc:
-            raise StudyError(f"--resume: cannot restore {path}: {exc}") from None
-        # callbacks are restored with the run config: re-create them for this session
-        tuner._local_tuner.get_run_config().callbacks = _callbacks(
-            kind, total, out, progress, ran, record, done_before
-        )
+            raise StudyArgumentError("resume", f": cannot restore {path}: {exc}") from None
+        # callbacks and failure handling are restored with the run config: this session's
+        run_config = tuner._local_tuner.get_run_config()
+        run_config.callbacks = callbacks
+        run_config.failure_config = tune.FailureConfig(max_failures=retries)
     else:
         tuner = tune.Tuner(
             resources,
@@ -465,8 +365,8 @@ def run_trials(
                 name=name,
                 storage_path=str(out),
                 verbose=0,
-                callbacks=_callbacks(kind, total, out, progress, ran, record, done_before),
-                failure_config=tune.FailureConfig(max_failures=0),
+                callbacks=callbacks,
+                failure_config=tune.FailureConfig(max_failures=retries),
                 log_to_file=False,
             ),
         )
@@ -476,29 +376,34 @@ def run_trials(
     errors: list[str] = []
     for position, result in enumerate(grid):
         if result.error is not None:
-            text = str(result.error).strip().splitlines()
-            errors.append(text[-1] if text else type(result.error).__name__)
+            errors.append(_one_line(str(result.error)) or type(result.error).__name__)
             continue
         m = dict(result.metrics or {})
         index = (result.config or {}).get("index", position)
         if m:
             metrics[int(index)] = m
             configs[int(index)] = dict(result.config or {})
-    return GridResult(metrics, total, time.perf_counter() - t0, errors, ran, configs)
+    wall = time.perf_counter() - t0
+    return GridResult(metrics, total, wall, errors, tally.ran, configs, tally.retries)
 
 
+def check_finished(grid: GridResult, what: str = "trial") -> None:
+    """Raise a :class:`StudyError` naming ``resume=True`` unless every trial of ``grid``
+    finished (after its retries)."""
+    if grid.errors:
+        raise StudyError(
+            f"{len(grid.errors)} {what}(s) failed {1 + MAX_RETRIES} times (first: "
+            f"{grid.errors[0]}); fix the cause and continue with ", RESUME,
+        )  # fmt: skip
+    if grid.missing:
+        raise StudyError(f"{what}s {grid.missing[:5]} did not finish; continue with ", RESUME)
+
+
+# ---- the study around the grids ---------------------------------------------------------------
 @contextlib.contextmanager
-def session(address: str | None, num_cpus: int | None = None):
-    """``with session(address) as cluster:`` connect, and disconnect afterwards."""
-    cluster = connect(address, num_cpus=num_cpus)
-    try:
-        yield cluster
-    finally:
-        disconnect(cluster)
-
-
-@contextlib.contextmanager
-def study_session(out: str | Path, kind: str, resume: bool, address: str | None):
+def study_session(
+    out: str | Path, kind: str, resume: bool, address: str | None
+) -> Iterator[Cluster]:
     """``with study_session(out, KIND, resume, address) as cluster:`` the study directory
     checked (:func:`check_dir`) before Ray starts, then :func:`session`."""
     check_dir(out, kind, resume)
@@ -509,29 +414,26 @@ def study_session(out: str | Path, kind: str, resume: bool, address: str | None)
 def prepare(
     out: str | Path, kind: str, config: dict[str, Any], resume: bool, cluster: Cluster
 ) -> dict[str, Any]:
-    """:func:`prepare_dir`; on a local cluster the numba caches warmed once in the driver."""
-    stored = prepare_dir(out, kind, config, resume)
-    if cluster.address is None:
-        warm_caches()
-    return stored
+    """:func:`prepare_dir` (the caches were warmed while Ray started, :func:`session`)."""
+    return prepare_dir(out, kind, config, resume)
 
 
 def check_workers(workers: int | None) -> int | None:
-    """``--workers``: None or an integer >= 1."""
+    """``workers``: None or an integer >= 1."""
     if workers is None:
         return None
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise StudyError(f"--workers must be an integer >= 1, got {workers!r}")
+        raise StudyArgumentError("workers", f"must be an integer >= 1, got {workers!r}")
     return workers
 
 
 def check_payload(payload: float | None) -> float | None:
-    """``--payload``: None, or a tool mass in [0, 5] kg."""
+    """``payload``: None, or a tool mass in [0, 5] kg."""
     if payload is None:
         return None
     from delta4_env.checks import check_number
 
-    return check_number(payload, "--payload", 0.0, 5.0, unit="kg", error=StudyError)
+    return check_number(payload, "payload", 0.0, 5.0, unit="kg", error=StudyArgumentError)
 
 
 def check_backend(spec: str) -> str:
@@ -541,19 +443,7 @@ def check_backend(spec: str) -> str:
     try:
         cls = backend_class(spec)
     except ValueError as exc:
-        raise StudyError(f"--backend: {exc}") from None
+        raise StudyArgumentError("backend", f": {exc}") from None
     if not getattr(cls, "simulated", True):
-        raise StudyError(f"--backend {spec}: studies run on simulated backends only")
+        raise StudyArgumentError("backend", f"{spec}: studies run on simulated backends only")
     return spec
-
-
-def warm_caches() -> None:
-    """Compile/load every numba kernel once in the driver, so that workers on this machine
-    find warm caches instead of compiling concurrently."""
-    from delta4_env._kernels import warm_up
-
-    warm_up()
-    with contextlib.suppress(ImportError):
-        from delta4_env.app.episodes import batched
-
-        batched.warm_up()

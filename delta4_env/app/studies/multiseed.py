@@ -141,10 +141,7 @@ def run_seeds(
             KIND, seed_trial, len(stored["seeds"]), stored, out, workers=workers,
             cpus_per_trial=stored["cpus_per_trial"], resume=resume, progress=progress,
         )  # fmt: skip
-    if grid.errors:
-        raise engine.StudyError(
-            f"{len(grid.errors)} seed(s) failed (first: {grid.errors[0]}); continue with --resume"
-        )
+    engine.check_finished(grid, "seed")
     summary = summarize(out, stored, grid, time.perf_counter() - t0)
     return summary
 
@@ -175,6 +172,7 @@ def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -
         ],
         "wall_s": round(wall_s, 1),
         "trials_run": len(grid.ran_here),
+        "trial_retries": grid.retries,
         "cpus_per_trial": stored["cpus_per_trial"],
         "steps": stored["base"]["steps"],
     }

@@ -80,9 +80,8 @@ class RobustnessConfig:
 
 
 def auto_chunk(samples: int, slots: int) -> int:
-    """Scenarios per trial: about 8 trials per concurrent slot (load balance, resume
-    granularity), never fewer than 1 scenario."""
-    return max(1, math.ceil(samples / (8 * max(1, slots))))
+    """Scenarios per trial (:func:`engine.chunk_size`)."""
+    return engine.chunk_size(samples, slots)
 
 
 # ---- the trial (runs in a Ray worker) ------------------------------------------------------
@@ -183,16 +182,11 @@ def run(
             resume=resume,
             progress=progress,
         )
-    if grid.errors:
-        raise engine.StudyError(
-            f"{len(grid.errors)} trial(s) failed (first: {grid.errors[0]}); fix the cause and "
-            f"continue with --resume"
-        )
-    if grid.missing:
-        raise engine.StudyError(f"trials {grid.missing[:5]} did not finish; continue with --resume")
+    engine.check_finished(grid)
     rows = [r for i in sorted(grid.metrics) for r in _rows(grid.metrics[i], i, stored)]
     wall = time.perf_counter() - t0
     doc = summary(stored, rows, wall, workers, cluster, grid)
+    doc["trial_retries"] = grid.retries  # a trial whose worker died, run again (engine)
     write_outputs(out, doc, rows)
     return doc
 

@@ -218,13 +218,7 @@ def run(
             mode="min",
             num_samples=stored["trials"],
         )
-        if search.errors:
-            raise engine.StudyError(
-                f"{len(search.errors)} trial(s) failed (first: {search.errors[0]}); "
-                "continue with --resume"
-            )
-        if not search.metrics:
-            raise engine.StudyError("no trial finished; continue with --resume")
+        engine.check_finished(search)
         best_i = min(search.metrics, key=lambda i: search.metrics[i]["objective"])
         best_cfg = search.configs[best_i]
         factors = {k: float(best_cfg[k]) for k in bounds}
@@ -235,12 +229,10 @@ def run(
             REPORT_KIND, report_trial, len(report_jobs(common)), common, out, workers=workers,
             resume=report_resume, progress=progress,
         )  # fmt: skip
-        if rep.errors or rep.missing:
-            raise engine.StudyError(
-                f"re-check trials failed ({(rep.errors or rep.missing)[0]}); continue with --resume"
-            )
+        engine.check_finished(rep, "re-check trial")
     wall = time.perf_counter() - t0
     doc = _report(stored, search, best_i, factors, table1_trial, rep, wall, workers, cluster)
+    doc["trial_retries"] = search.retries + rep.retries  # trials run again (engine)
     _write(out, stored, doc, factors)
     return doc
 
