@@ -77,6 +77,8 @@ def quiet_ray() -> None:
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # a failed trial: the engine's one line (and its retry), not Tune's traceback
+    os.environ.setdefault("TUNE_PRINT_ALL_TRIAL_ERRORS", "0")
     for name in ("ray", "ray.tune", "ray.train", "ray.air"):
         logging.getLogger(name).setLevel(logging.WARNING)
     # "Could not fetch metrics ...": results come from the trials' metrics, not result.json
@@ -139,8 +141,20 @@ def connect(
     return _describe(address, started_here=True)
 
 
+def _no_raylet_prints() -> None:
+    """Ray prints the cluster's error messages ("A worker died ...") on the driver's stdout,
+    which a study's ``--json`` keeps for its one document: off (a trial's failure is the
+    engine's own line on stderr)."""
+    import ray._private.worker as ray_worker
+
+    if hasattr(ray_worker, "_worker_logs_enabled"):
+        ray_worker._worker_logs_enabled = False
+
+
 def _describe(address: str | None, started_here: bool) -> Cluster:
     import ray
+
+    _no_raylet_prints()
 
     nodes = [n for n in ray.nodes() if n.get("Alive")]
     cpus = int(sum(n.get("Resources", {}).get("CPU", 0) for n in nodes))

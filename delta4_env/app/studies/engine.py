@@ -114,7 +114,7 @@ def _one_line(text: str) -> str:
     for line in lines:
         low = line.lower()
         if "actor is dead" in low or ("node" in low and "died" in low):
-            return line
+            return line.split(". ")[0].rstrip(".")  # Ray's first sentence, not its advice
     return lines[-1] if lines else ""
 
 
