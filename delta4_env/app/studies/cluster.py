@@ -5,8 +5,10 @@ cluster joined by address.
   at the driver's priority, :data:`LOCAL_SYSTEM_CONFIG`); ``address`` HOST:PORT or "auto"
   joins a cluster. An address nobody answers is a :class:`StudyError` within ``timeout_s``
   (TCP probe, then ``ray.init`` on a watchdog thread), never a hang.
-- :func:`session`: connect, and the numba caches warmed in the driver while Ray starts (a local
-  Ray's workers then load them instead of compiling concurrently).
+- :func:`session`: connect, and the numba caches warmed and Ray Tune imported in the driver while
+  Ray starts (a local Ray's workers then load the caches instead of compiling concurrently).
+- :func:`disconnect`: a local Ray is shut down on a thread (its processes' graceful exit, ~1 s,
+  overlaps the study's outputs); the next :func:`connect` and the interpreter's exit wait for it.
 """
 
 from __future__ import annotations
@@ -96,6 +98,7 @@ def connect(
     if timeout_s is None:
         timeout_s = float(os.environ.get("DELTA4_RAY_CONNECT_TIMEOUT_S", "25"))
     quiet_ray()
+    wait_disconnected()
     import ray
 
     if ray.is_initialized():
@@ -161,12 +164,33 @@ def _describe(address: str | None, started_here: bool) -> Cluster:
     return Cluster(address, max(cpus, 1), len(nodes), started_here)
 
 
-def disconnect(cluster: Cluster) -> None:
-    """Shut Ray down if :func:`connect` started (or joined) it here."""
-    if cluster.started_here:
-        import ray
+_shutdown: threading.Thread | None = None
 
+
+def disconnect(cluster: Cluster, wait: bool = False) -> None:
+    """Shut Ray down if :func:`connect` started (or joined) it here. Without ``wait``, on a
+    (non-daemon) thread: Ray stops its processes one by one, each given a second to exit, ~1 s
+    measured, which the study's outputs (summary, CSV, figures) then overlap. The next
+    :func:`connect` waits for it, and so does the interpreter before it exits."""
+    global _shutdown
+    if not cluster.started_here:
+        return
+    import ray
+
+    if wait:
         ray.shutdown()
+        return
+    wait_disconnected()
+    _shutdown = threading.Thread(target=ray.shutdown, name="delta4-ray-shutdown")
+    _shutdown.start()
+
+
+def wait_disconnected() -> None:
+    """Return once a :func:`disconnect` under way has shut Ray down."""
+    global _shutdown
+    if _shutdown is not None:
+        _shutdown.join()
+        _shutdown = None
 
 
 def warm_caches() -> None:
@@ -179,29 +203,37 @@ def warm_caches() -> None:
     warm_up()
 
 
+def import_tune() -> None:
+    """Ray Tune's modules a study uses (~0.9 s to import, measured), loaded while Ray starts."""
+    import ray.tune  # noqa: F401
+    import ray.tune.logger  # noqa: F401
+
+
 @contextlib.contextmanager
 def session(address: str | None, num_cpus: int | None = None) -> Iterator[Cluster]:
-    """``with session(address) as cluster:`` connect, and disconnect afterwards. On the local
-    Ray the kernels are warmed (:func:`warm_caches`) on a thread while Ray starts."""
-    warm: threading.Thread | None = None
+    """``with session(address) as cluster:`` connect, and disconnect afterwards. While Ray
+    starts, on a thread: Ray Tune imported (:func:`import_tune`) and, on the local Ray, the
+    kernels warmed (:func:`warm_caches`)."""
     failed: list[BaseException] = []
-    if address is None:
+    quiet_ray()  # Tune reads its environment variables when imported
+    import ray  # noqa: F401  (here, not concurrently with the thread's imports of its modules)
 
-        def run() -> None:
-            try:
+    def run() -> None:
+        try:
+            if address is None:
                 warm_caches()
-            except BaseException as exc:  # re-raised in the caller's thread
-                failed.append(exc)
+            import_tune()
+        except BaseException as exc:  # re-raised in the caller's thread
+            failed.append(exc)
 
-        warm = threading.Thread(target=run, name="delta4-warm-caches", daemon=True)
-        warm.start()
+    warm = threading.Thread(target=run, name="delta4-warm-caches", daemon=True)
+    warm.start()
     try:
         cluster = connect(address, num_cpus=num_cpus)
     finally:
-        if warm is not None:
-            warm.join()
+        warm.join()
     if failed:
-        disconnect(cluster)
+        disconnect(cluster, wait=True)
         raise failed[0]
     try:
         yield cluster
