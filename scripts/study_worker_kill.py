@@ -153,12 +153,6 @@ def csv_rows(path: Path) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k not in CSV_VOLATILE} for r in csv.DictReader(fh)]
 
 
-def trials_of(doc: dict[str, Any], kind: str) -> int:
-    if kind == "robustness":
-        return int(doc["trials_total"])
-    return int(doc.get("trials") or doc.get("trials_finished") or 0)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("study", choices=sorted(STUDIES))
@@ -179,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(verdict))
         return 1
     ref = json.loads((base / "plain" / name).read_text())
-    total = {"robustness": int(ref["trials_total"])}.get(args.study, len(_trial_ids(base)))
+    total = len(_trial_ids(base))  # every grid's and search's trials
     killed = run_study(study, base / "killed", args.kill_after, total)
     verdict.update({"killed_rc": killed["rc"], "killed": killed["killed"]})
     verdict["plain_wall_s"], verdict["killed_wall_s"] = plain["wall_s"], killed["wall_s"]

@@ -7,8 +7,6 @@ cluster joined by address.
   (TCP probe, then ``ray.init`` on a watchdog thread), never a hang.
 - :func:`session`: connect, and the numba caches warmed and Ray Tune imported in the driver while
   Ray starts (a local Ray's workers then load the caches instead of compiling concurrently).
-- :func:`disconnect`: a local Ray is shut down on a thread (its processes' graceful exit, ~1 s,
-  overlaps the study's outputs); the next :func:`connect` and the interpreter's exit wait for it.
 """
 
 from __future__ import annotations
@@ -98,7 +96,6 @@ def connect(
     if timeout_s is None:
         timeout_s = float(os.environ.get("DELTA4_RAY_CONNECT_TIMEOUT_S", "25"))
     quiet_ray()
-    wait_disconnected()
     import ray
 
     if ray.is_initialized():
@@ -164,33 +161,14 @@ def _describe(address: str | None, started_here: bool) -> Cluster:
     return Cluster(address, max(cpus, 1), len(nodes), started_here)
 
 
-_shutdown: threading.Thread | None = None
+def disconnect(cluster: Cluster) -> None:
+    """Shut Ray down if :func:`connect` started (or joined) it here. (In the caller's thread:
+    on a thread of its own, measured, a Ray object the study still held could reach the core
+    worker Ray had just stopped, which then ends the process with exit 1.)"""
+    if cluster.started_here:
+        import ray
 
-
-def disconnect(cluster: Cluster, wait: bool = False) -> None:
-    """Shut Ray down if :func:`connect` started (or joined) it here. Without ``wait``, on a
-    (non-daemon) thread: Ray stops its processes one by one, each given a second to exit, ~1 s
-    measured, which the study's outputs (summary, CSV, figures) then overlap. The next
-    :func:`connect` waits for it, and so does the interpreter before it exits."""
-    global _shutdown
-    if not cluster.started_here:
-        return
-    import ray
-
-    if wait:
         ray.shutdown()
-        return
-    wait_disconnected()
-    _shutdown = threading.Thread(target=ray.shutdown, name="delta4-ray-shutdown")
-    _shutdown.start()
-
-
-def wait_disconnected() -> None:
-    """Return once a :func:`disconnect` under way has shut Ray down."""
-    global _shutdown
-    if _shutdown is not None:
-        _shutdown.join()
-        _shutdown = None
 
 
 def warm_caches() -> None:
@@ -233,7 +211,7 @@ def session(address: str | None, num_cpus: int | None = None) -> Iterator[Cluste
     finally:
         warm.join()
     if failed:
-        disconnect(cluster, wait=True)
+        disconnect(cluster)
         raise failed[0]
     try:
         yield cluster
