@@ -52,8 +52,9 @@ VOLATILE = {
     "search_wall_s", "recheck_wall_s", "sensitivity_wall_s", "date", "time", "timestamp",
 }  # fmt: skip
 CSV_VOLATILE = {"wall_s", "trial", "node_id"}
-#: Ray's own processes (not a trial's worker).
-NOT_TRIALS = ("ray::IDLE", "ray::DashboardAgent", "ray::RuntimeEnvAgent", "ray::_StatsActor")
+#: The title Ray gives a worker process while its actor runs a Tune trial (an idle trial actor
+#: is ``ray::ImplicitFunc``, an idle worker ``ray::IDLE``).
+RUNNING_TRIAL = ".train"
 
 
 def _children(pid: int) -> list[int]:
@@ -70,7 +71,7 @@ def _children(pid: int) -> list[int]:
 
 
 def trial_workers(root: int) -> list[int]:
-    """Processes below ``root`` whose title is a Ray actor's running a trial."""
+    """Processes below ``root`` whose title says a Tune trial runs in them."""
     found, todo = [], [root]
     while todo:
         pid = todo.pop()
@@ -80,7 +81,7 @@ def trial_workers(root: int) -> list[int]:
                 title = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")[0].decode()
             except OSError:
                 continue
-            if title.startswith("ray::") and not title.startswith(NOT_TRIALS):
+            if title.startswith("ray::") and title.endswith(RUNNING_TRIAL):
                 found.append(c)
     return found
 
@@ -110,8 +111,8 @@ def run_study(argv: list[str], out: Path, kill_after: float | None, total: int) 
         need = max(1, int(kill_after * total))
         while proc.poll() is None and killed is None:
             ev = _events(out)
-            done = {e["index"] for e in ev if e["event"] == "complete"}
-            running = {e["index"] for e in ev if e["event"] == "start"} - done
+            done = {e["trial_id"] for e in ev if e["event"] == "complete"}
+            running = {e["trial_id"] for e in ev if e["event"] == "start"} - done
             if len(done) >= need and running:
                 workers = trial_workers(proc.pid)
                 if workers:
@@ -160,11 +161,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="directory of both studies (default: a temp dir)")
     p.add_argument("--kill-after", type=float, default=1 / 3, metavar="F")
     p.add_argument("--keep", action="store_true", help="keep the study directories")
-    p.add_argument("extra", nargs="*", help="more study options (after --)")
-    args = p.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []  # more study options
+    args = p.parse_args(argv[: len(argv) - len(extra) - (1 if "--" in argv else 0)])
     base = Path(args.out or tempfile.mkdtemp(prefix=f"delta4-kill-{args.study}-"))
     base.mkdir(parents=True, exist_ok=True)
-    study = [*STUDIES[args.study], "--workers", str(args.workers), *args.extra]
+    study = [*STUDIES[args.study], "--workers", str(args.workers), *extra]
     name = DOCUMENT[args.study]
     plain = run_study(study, base / "plain", None, 0)
     verdict: dict[str, Any] = {"study": args.study, "plain_rc": plain["rc"]}

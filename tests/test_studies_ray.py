@@ -171,3 +171,24 @@ def test_multiseed_training_one_trial_per_seed(tmp_path):
     assert summary["tracking_rmse_deg"]["std"] >= 0
     assert (tmp_path / "ms" / "learning_curves.png").stat().st_size > 0
     assert "| 3 |" in (tmp_path / "ms" / "seeds.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_trial_whose_worker_is_sigkilled_is_retried_and_the_results_are_unchanged(tmp_path):
+    """scripts/study_worker_kill.py, robustness: a study undisturbed and the same study with a
+    running trial's worker process SIGKILLed (each its own process and Ray): exit 0, the retry
+    said, every trial present and robustness.json and .csv equal but for timing keys."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
+    import study_worker_kill
+
+    argv = ["robustness", "--out", str(tmp_path), "--", "--samples", "4", "--duration", "1"]
+    assert study_worker_kill.main(argv) == 0
+    plain = json.loads((tmp_path / "plain" / "robustness.json").read_text())
+    killed = json.loads((tmp_path / "killed" / "robustness.json").read_text())
+    assert killed["trials_total"] == plain["trials_total"] == 4 and killed["episodes"] == 8
+    assert [r["error"] for r in killed["trial_retries"]] == [
+        "The actor is dead because its worker process has died"
+    ]
+    for name, c in plain["controllers"].items():
+        for key in ("tracking_rmse_deg", "sync_rmse_deg"):
+            assert killed["controllers"][name][key]["median"] == c[key]["median"]
