@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 #: one after every step of Tune's loop, so a SIGKILLed driver loses no completed trial
 #: (measured: with 1 s, the last second's completions were rerun on --resume).
 CHECKPOINT_PERIOD_S = "0"
+#: The same for a grid, whose Tune state is never restored (a resume runs the indices missing
+#: from the grid's own results file): one snapshot, at the end. (Measured: a snapshot after
+#: every step was ~400 state files written in a 16-trial study, 5 s of the driver's time.)
+GRID_CHECKPOINT_PERIOD_S = "86400"
 
 #: The embedded Ray's system configuration (measured, docs/studies.md "What a trial costs"):
 #: ``worker_niceness`` 0: Ray starts its workers at nice 15, below the driver, Ray's own
@@ -73,7 +77,6 @@ def _probe(address: str, timeout_s: float) -> None:
 def quiet_ray() -> None:
     """Ray's and Tune's chatter off (the study prints its own progress line)."""
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", CHECKPOINT_PERIOD_S)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -83,6 +86,13 @@ def quiet_ray() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     # "Could not fetch metrics ...": results come from the trials' metrics, not result.json
     logging.getLogger("ray.tune.analysis.experiment_analysis").setLevel(logging.ERROR)
+
+
+def set_checkpoint_period(grid: bool) -> None:
+    """Ray Tune's snapshot period (read when a Tuner runs) for a grid or a search."""
+    os.environ["TUNE_GLOBAL_CHECKPOINT_S"] = (
+        GRID_CHECKPOINT_PERIOD_S if grid else CHECKPOINT_PERIOD_S
+    )
 
 
 def connect(
@@ -183,7 +193,7 @@ def warm_caches() -> None:
 
 def import_tune() -> None:
     """Ray Tune's modules a study uses (~0.9 s to import, measured), loaded while Ray starts."""
-    import ray.tune  # noqa: F401
+    import ray.tune
     import ray.tune.logger  # noqa: F401
 
 

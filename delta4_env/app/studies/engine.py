@@ -32,7 +32,14 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from delta4_env.app.studies.cluster import Cluster, connect, disconnect, session, warm_caches
+from delta4_env.app.studies.cluster import (
+    Cluster,
+    connect,
+    disconnect,
+    session,
+    set_checkpoint_period,
+    warm_caches,
+)
 from delta4_env.app.studies.errors import RESUME, StudyArgumentError, StudyError
 from delta4_env.app.studies.studydir import (
     EVENTS_FILE,
@@ -334,6 +341,7 @@ def run_trials(
     resources = tune.with_resources(trainable, {"cpu": cpus_per_trial})
     tally = _Tally()
     callbacks = _callbacks(kind, total, out, progress, tally, retries, record, done_before)
+    set_checkpoint_period(grid=record is not None)  # a grid resumes from its own record
     if resume:
         try:
             # the param space again: a grid generated lazily (more trials than Tune creates at
