@@ -14,7 +14,6 @@ episode with its scenario's parameters), ``ecdf.png`` and ``paired.png`` (:mod:`
 
 from __future__ import annotations
 
-import concurrent.futures
 import csv
 import dataclasses
 import json
@@ -183,16 +182,12 @@ def run(
             resume=resume,
             progress=progress,
         )
-        engine.check_finished(grid)
-        rows = [r for i in sorted(grid.metrics) for r in _rows(grid.metrics[i], i, stored)]
-        wall = time.perf_counter() - t0
-        doc = summary(stored, rows, wall, workers, cluster, grid)
-        doc["trial_retries"] = grid.retries  # a trial whose worker died, run again (engine)
-        # the outputs (the figures: ~1 s) on a thread while Ray shuts down (~1 s, measured)
-        writing = concurrent.futures.ThreadPoolExecutor(1, "delta4-outputs")
-        written = writing.submit(write_outputs, out, doc, rows)
-    written.result()  # raises what writing raised
-    writing.shutdown()
+    engine.check_finished(grid)
+    rows = [r for i in sorted(grid.metrics) for r in _rows(grid.metrics[i], i, stored)]
+    wall = time.perf_counter() - t0
+    doc = summary(stored, rows, wall, workers, cluster, grid)
+    doc["trial_retries"] = grid.retries  # a trial whose worker died, run again (engine)
+    write_outputs(out, doc, rows)
     return doc
 
 
