@@ -173,8 +173,8 @@ def _describe(address: str | None, started_here: bool) -> Cluster:
 
 def disconnect(cluster: Cluster) -> None:
     """Shut Ray down if :func:`connect` started (or joined) it here. (In the caller's thread:
-    on a thread of its own, measured, a Ray object the study still held could reach the core
-    worker Ray had just stopped, which then ends the process with exit 1.)"""
+    tried on a thread of its own, overlapping the study's outputs, a tune study exited 1 with
+    Ray's "The core worker has already been shutdown".)"""
     if cluster.started_here:
         import ray
 
