@@ -31,6 +31,7 @@ import time
 from typing import Any
 
 import numpy as np
+from hil_timing import spawn_hil  # scripts/: the same start of delta4 hil
 
 import baselines
 from delta4_env import presets
@@ -43,23 +44,6 @@ from delta4_env.trajectories import LEAD_IN
 MCUS = ("python", "c", "thumb")
 LAWS = ("mcu", "host")
 PLANTS = ("paper-rig", "none")
-
-
-def spawn_hil(options: list[str]) -> tuple[subprocess.Popen, str]:
-    """``delta4 hil OPTIONS`` in a subprocess; (the process, its device path)."""
-    cmd = [sys.executable, "-m", "delta4_env.cli.main", "hil", *options]
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    line = proc.stdout.readline() if proc.stdout else ""
-    if not line.startswith("device: "):
-        proc.kill()
-        raise SystemExit(f"hil_agreement: the emulator did not start (got {line!r})")
-    return proc, line.split(": ", 1)[1].strip()
 
 
 def episode(env: Delta4TrackEnv, controller: str, seed: int, on_mcu: bool) -> dict[str, Any]:

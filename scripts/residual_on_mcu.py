@@ -18,6 +18,8 @@ import signal
 import subprocess
 import sys
 
+from hil_timing import spawn_hil  # scripts/: the same start of delta4 hil
+
 
 def evaluate(*args: str) -> dict:
     done = subprocess.run(
@@ -44,16 +46,10 @@ def main() -> None:
     common = ["--controller", args.controller, "--duration", args.duration,
               "--disturbance", args.disturbance]  # fmt: skip
     sim = evaluate(*common, "--backend", args.backend)
-    hil = subprocess.Popen(
-        [sys.executable, "-m", "delta4_env.cli.main", "hil", "--mcu", args.mcu,
-         "--backend", args.backend, "--disturbance", args.disturbance],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    hil, port = spawn_hil(
+        ["--mcu", args.mcu, "--backend", args.backend, "--disturbance", args.disturbance]
+    )
     try:
-        line = hil.stdout.readline().strip()
-        if not line.startswith("device: "):
-            raise SystemExit(f"delta4 hil did not start: {line!r} {hil.stderr.read()}")
-        port = line.split(" ", 1)[1]
         mcu = evaluate(*common, "--backend", f"serial:{port}", "--on-mcu")
     finally:
         hil.send_signal(signal.SIGINT)
