@@ -25,6 +25,7 @@ from agents import features as feat
 from agents.config import DEFAULT_ALPHA
 from delta4_env.control.mixing import mix, residual_offset
 from delta4_env.evaluation import core
+from delta4_env.tasks.base import cost_of
 
 
 def check_alpha(alpha: Any) -> float:
@@ -133,7 +134,7 @@ class ResidualWrapper(gym.Wrapper):
             obs, reward, terminated, truncated, info = self.env.step(applied)
             self._obs = obs
             total += float(reward)
-            cost += 1.0 / reward - 1.0 if reward > 0 else math.inf
+            cost += cost_of(reward)
             if terminated or truncated:
                 break
         info = dict(info)

@@ -23,7 +23,6 @@ run continues exactly where the uninterrupted one was, without a replay.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -34,12 +33,13 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from agents import features as feat
+from agents.learner_reward import LearnerReward
 from agents.residual_wrapper import check_alpha, check_rate_divider
 from delta4_env.authority import Authority
 from delta4_env.control.mixing import mix_batch, residual_offset
 from delta4_env.description import RobotDescription
 from delta4_env.disturbances import Disturbances
-from delta4_env.tasks.base import Task
+from delta4_env.tasks.base import Task, cost_of
 from delta4_env.vector.engine import EpisodeBatch
 
 
@@ -69,9 +69,7 @@ class ResidualBatchVecEnv(VecEnv):
         self.alpha = check_alpha(alpha)
         self.rate_divider = check_rate_divider(rate_divider)
         self.features = feat.ResidualFeatures(description, features)
-        scale, clip, gamma, rate_weight = (float(v) for v in reward)
-        self.scale, self.clip, self.rate_weight = scale, clip, rate_weight
-        self.termination_penalty = -clip / (1.0 - gamma)
+        self.terms = LearnerReward(*(float(v) for v in reward))
         self.description = description
         self.dt = control_dt * self.rate_divider
         action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
@@ -129,9 +127,7 @@ class ResidualBatchVecEnv(VecEnv):
             clipped |= active & was_clipped
             res = self.batch.step(applied, active)
             go = res.stepped
-            rew = res.reward[go]
-            with np.errstate(divide="ignore"):
-                cost[go] += np.where(rew > 0.0, 1.0 / np.where(rew > 0, rew, 1.0) - 1.0, math.inf)
+            cost[go] += cost_of(res.reward[go])
             inner[go] += 1
             self._env_obs[go] = res.obs[go]
             terminated |= res.terminated
@@ -140,16 +136,13 @@ class ResidualBatchVecEnv(VecEnv):
             active &= ~(res.terminated | res.truncated)
             if not active.any():
                 break
-        per_step = np.maximum(inner, 1)
-        learner = np.where(
-            np.isfinite(cost), np.maximum(-self.scale * cost / per_step, -self.clip), -self.clip
-        )
-        if self.rate_weight:
-            change = np.sum(np.square(residual - self._last_residual), axis=1)
-            learner -= np.where(self._has_last, self.rate_weight * change, 0.0)
+        terms = self.terms
+        learner = terms.of_cost(cost, inner)
+        if terms.rate_weight:
+            learner -= np.where(self._has_last, terms.rate_cost(residual, self._last_residual), 0.0)
             self._last_residual[:] = residual
             self._has_last[:] = True
-        learner = np.where(terminated, self.termination_penalty, learner)
+        learner = np.where(terminated, terms.termination_penalty, learner)
         self._ep_return += learner
         self._ep_length += 1
         obs = self.features(self._env_obs)

@@ -6,7 +6,7 @@
    ``final_model.zip`` to ``agents/data/residual_ssmc.zip`` and its metadata, with
    ``eval_paper_circle`` (the shipped model and SSMC scored by ``delta4 evaluate --json`` on
    the default backend and on the analytic one), ``report`` (the ten-seed figures) and
-   ``reproduction`` (the short command of ``tests/test_shipped_model.py`` and the figure it
+   ``reproduction`` (the short command of ``tests/test_residual.py`` and the figure it
    wrote here), to ``agents/data/residual_ssmc.json``.
 2. Copies the report (``docs/residual-seeds.md``, ``docs/residual_learning_curves.png``).
 3. Rewrites the generated blocks of ``README.md`` and ``docs/residual-rl.md`` (between
@@ -26,11 +26,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+from agents.training import read_csv
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "agents" / "data"
 MODEL, META = DATA / "residual_ssmc.zip", DATA / "residual_ssmc.json"
 BEGIN, END = "<!-- figures:residual -->", "<!-- /figures:residual -->"
-#: The short version of the documented command (tests/test_shipped_model.py runs it).
+#: The short version of the documented command (tests/test_residual.py runs it).
 SHORT = [
     "train", "--backend", "analytic", "--eval-backend", "analytic", "--n-envs", "16",
     "--steps", "3000", "--eval-freq", "3000", "--checkpoint-freq", "0", "--no-progress",
@@ -65,13 +67,11 @@ def scored(controller: str, backend: str, trajectory: str = "circle") -> dict[st
 
 
 def short_run(seed: int) -> dict[str, float]:
-    """The short command's last evaluation (what tests/test_shipped_model.py compares)."""
+    """The short command's last evaluation (what tests/test_residual.py compares)."""
     with tempfile.TemporaryDirectory() as tmp:
         delta4(*SHORT, "--seed", str(seed), "--out", f"{tmp}/run")
-        rows = (Path(tmp) / "run" / "eval.csv").read_text().splitlines()
-        head, last = rows[0].split(","), rows[-1].split(",")
-        row = dict(zip(head, last, strict=True))
-    return {k: float(row[k]) for k in ("tracking_rmse_deg", "sync_rmse_deg")}
+        last = read_csv(Path(tmp) / "run" / "eval.csv")[-1]
+    return {k: last[k] for k in ("tracking_rmse_deg", "sync_rmse_deg")}
 
 
 def ship(run: Path) -> None:

@@ -13,7 +13,13 @@ import gymnasium as gym
 import numpy as np
 
 from agents.config import TrainConfig
+from agents.learner_reward import LearnerReward
 from agents.residual_wrapper import ResidualWrapper
+
+#: Training envs of the analytic batch when ``--n-envs`` is not given.
+DEFAULT_BATCH_ENVS = 16
+#: Training backends whose envs are one batched kernel (:func:`make_batch_env`).
+BATCH_BACKENDS = ("analytic",)
 
 
 class TrainingReward(gym.Wrapper):
@@ -40,9 +46,8 @@ class TrainingReward(gym.Wrapper):
         rate_weight: float = 0.0,
     ):
         super().__init__(env)
-        self.scale, self.clip, self.per_step = float(scale), float(clip), int(per_step)
-        self.rate_weight = float(rate_weight)
-        self.termination_penalty = -self.clip / (1.0 - gamma)
+        self.terms = LearnerReward(float(scale), float(clip), float(gamma), float(rate_weight))
+        self.per_step = int(per_step)
         self._last: np.ndarray | None = None
 
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
@@ -52,16 +57,16 @@ class TrainingReward(gym.Wrapper):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         info["env_reward"] = reward
-        n = max(1, int(info.get("inner_steps", self.per_step)))
+        terms = self.terms
         cost = float(info.get("inner_cost", math.inf))
-        r = max(-self.scale * cost / n, -self.clip) if math.isfinite(cost) else -self.clip
+        r = terms.of_cost(cost, info.get("inner_steps", self.per_step))
         residual = info.get("residual")
-        if self.rate_weight and residual is not None:
+        if terms.rate_weight and residual is not None:
             if self._last is not None:
-                r -= self.rate_weight * float(np.sum(np.square(residual - self._last)))
+                r -= terms.rate_cost(residual, self._last)
             self._last = np.array(residual, dtype=np.float64)
         if terminated:
-            r = self.termination_penalty
+            r = terms.termination_penalty
         return obs, r, terminated, truncated, info
 
 
@@ -184,16 +189,16 @@ def make_env_fn(config: TrainConfig, hyper: dict[str, Any], rank: int) -> Callab
             rate_divider=config.rate_divider,
             features=config.observation_groups(),
         )
-        scale, clip, gamma, rate_weight = learner_reward(config, hyper)
-        env = TrainingReward(env, scale, clip, gamma, config.rate_divider, rate_weight)
+        terms = learner_reward(config, hyper)
+        env = TrainingReward(env, *terms[:3], config.rate_divider, terms.rate_weight)
         return Replayable(Monitor(env))
 
     return make
 
 
-def learner_reward(config: TrainConfig, hyper: dict[str, Any]) -> tuple[float, ...]:
-    """(scale, clip, gamma, rate_weight) of :class:`TrainingReward` from the YAML."""
-    return (
+def learner_reward(config: TrainConfig, hyper: dict[str, Any]) -> LearnerReward:
+    """The learner's reward terms (:class:`LearnerReward`) from the YAML."""
+    return LearnerReward(
         float(hyper.get("reward_scale", 40.0)),
         float(hyper.get("reward_clip", 20.0)),
         gamma_for(config, hyper),
@@ -217,7 +222,7 @@ def make_batch_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
     task = make_task("track", description, dt, **_trajectory_options(config, 0))
     base = baselines.make_from_spec(config.base, dt, description, None, action_torque=auth.torque)
     return ResidualBatchVecEnv(
-        config.n_envs or DEFAULT_BATCH_ENVS,
+        n_training_envs(config),
         task,
         description,
         preset(config.disturbance),
@@ -231,10 +236,6 @@ def make_batch_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
     )
 
 
-#: Training envs of the analytic batch when ``--n-envs`` is not given.
-DEFAULT_BATCH_ENVS = 16
-
-
 def make_vec_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
     """The training envs: on the analytic backend one batched VecEnv in this process
     (:func:`make_batch_env`), otherwise a SubprocVecEnv over ``n_envs`` processes (DummyVecEnv
@@ -244,16 +245,12 @@ def make_vec_env(config: TrainConfig, hyper: dict[str, Any]) -> Any:
     if config.backend in BATCH_BACKENDS:
         venv = make_batch_env(config, hyper)
     else:
-        n = config.n_envs or os.cpu_count() or 1
+        n = n_training_envs(config)
         fns = [make_env_fn(config, hyper, rank) for rank in range(n)]
         venv = DummyVecEnv(fns) if n == 1 else SubprocVecEnv(fns)
     if config.check_nan:
         venv = VecCheckNan(venv, raise_exception=True)
     return venv
-
-
-#: Training backends whose envs are one batched kernel (:func:`make_batch_env`).
-BATCH_BACKENDS = ("analytic",)
 
 
 def n_training_envs(config: TrainConfig) -> int:

@@ -15,15 +15,21 @@ def residual_offset(alpha: float, residual: np.ndarray) -> np.ndarray:
     return alpha * np.asarray(residual, dtype=np.float64)
 
 
-def mix(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, bool]:
-    """(clip(base + offset, -1, 1) as float64, whether the clip changed anything)."""
+def _clipped_sum(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """clip(base + offset, -1, 1) as float64, and where the clip changed a value."""
     raw = np.asarray(base_action, dtype=np.float64) + offset
     applied = np.clip(raw, -1.0, 1.0)
-    return applied, bool(np.any(applied != raw))
+    return applied, applied != raw
+
+
+def mix(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(clip(base + offset, -1, 1) as float64, whether the clip changed anything, for one
+    robot or a whole batch)."""
+    applied, changed = _clipped_sum(base_action, offset)
+    return applied, bool(changed.any())
 
 
 def mix_batch(base_action: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`mix` for N robots at once: (applied (N, 4) float64, clipped (N,) bool)."""
-    raw = np.asarray(base_action, dtype=np.float64) + offset
-    applied = np.clip(raw, -1.0, 1.0)
-    return applied, np.any(applied != raw, axis=1)
+    """:func:`mix` for N robots at once (N, 4): (applied float64, clipped (N,) bool)."""
+    applied, changed = _clipped_sum(base_action, offset)
+    return applied, changed.any(axis=-1)

@@ -76,6 +76,15 @@ def bounded(cost: Any) -> Any:
     return np.nan_to_num(r, nan=0.0)
 
 
+def cost_of(reward: Any) -> Any:
+    """The inverse of :func:`bounded`: the cost x of a step that earned ``reward`` r =
+    1 / (1 + x) (a float or an array); inf for r <= 0 (a failed step)."""
+    if isinstance(reward, float | int):
+        return 1.0 / reward - 1.0 if reward > 0 else math.inf
+    r = np.asarray(reward, dtype=np.float64)
+    return np.where(r > 0.0, 1.0 / np.where(r > 0.0, r, 1.0) - 1.0, math.inf)
+
+
 class _Pose:
     """A platform pose as a backend shows it (for :meth:`Task.rewards`)."""
 

@@ -156,16 +156,24 @@ def run_seeds(
             cpus_per_trial=stored["cpus_per_trial"], resume=resume, progress=progress,
         )  # fmt: skip
     engine.check_finished(grid, "seed")
-    summary = summarize(out, stored, grid, time.perf_counter() - t0)
-    summary["report"] = report(out, stored, grid)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    curves = seed_curves(out, grid)
+    headline = report(out, stored, grid, curves)
+    return summarize(out, stored, grid, time.perf_counter() - t0, curves, headline)
 
 
-def report(out: Path, stored: dict, grid: engine.GridResult) -> dict[str, Any]:
+def seed_curves(out: Path, grid: engine.GridResult) -> dict[int, list[dict[str, Any]]]:
+    """Each finished seed's eval.csv rows."""
+    from agents.training import read_csv
+
+    rows = [grid.metrics[i] for i in sorted(grid.metrics)]
+    return {int(r["seed"]): read_csv(seed_dir(out, r["seed"]) / "eval.csv") for r in rows}
+
+
+def report(
+    out: Path, stored: dict, grid: engine.GridResult, curves: dict[int, list[dict[str, Any]]]
+) -> dict[str, Any]:
     """:func:`seed_report.write_report` of the seeds' final models (scored on the run's
     evaluation backend and disturbance, on every built-in trajectory); returns its headline."""
-    from agents.training import read_csv
     from delta4_env.app.studies import seed_report
 
     rows = [grid.metrics[i] for i in sorted(grid.metrics)]
@@ -175,8 +183,7 @@ def report(out: Path, stored: dict, grid: engine.GridResult) -> dict[str, Any]:
         models, base["eval_backend"], base["disturbance"], base.get("description"),
         base=base["base"],
     )  # fmt: skip
-    curves = {s: read_csv(seed_dir(out, s) / "eval.csv") for s in models}
-    doc = seed_report.write_report(out, scores, curves)
+    doc = seed_report.write_report(out, scores, {s: curves[s] for s in models})
     circle = doc["trajectories"].get("circle", {})
     return {
         "files": ["report.json", "report.md", "learning_curves.png"],
@@ -185,12 +192,17 @@ def report(out: Path, stored: dict, grid: engine.GridResult) -> dict[str, Any]:
     }
 
 
-def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -> dict[str, Any]:
-    """seeds.csv, seeds.md, summary.json and learning_curves.png from the seeds' runs."""
-    from agents.training import read_csv
-
+def summarize(
+    out: Path,
+    stored: dict,
+    grid: engine.GridResult,
+    wall_s: float,
+    curves: dict[int, list[dict[str, Any]]],
+    headline: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """seeds.csv, seeds.md, summary.json (with the report's ``headline``) and
+    learning_curves_mean_std.png from the seeds' runs."""
     rows = [grid.metrics[i] for i in sorted(grid.metrics)]
-    curves = {r["seed"]: read_csv(seed_dir(out, r["seed"]) / "eval.csv") for r in rows}
     tr = np.array([r["tracking_rmse_deg"] for r in rows], dtype=float)
     sy = np.array([r["sync_rmse_deg"] for r in rows], dtype=float)
     first_tr = [c[0]["tracking_rmse_deg"] for c in curves.values() if c]
@@ -212,6 +224,8 @@ def summarize(out: Path, stored: dict, grid: engine.GridResult, wall_s: float) -
         "cpus_per_trial": stored["cpus_per_trial"],
         "steps": stored["base"]["steps"],
     }
+    if headline is not None:
+        doc["report"] = headline
     (out / "summary.json").write_text(json.dumps(doc, indent=2) + "\n")
     with open(out / "seeds.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(doc["per_seed"][0]) if rows else ["seed"])
